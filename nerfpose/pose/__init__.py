@@ -1,0 +1,2 @@
+"""Render-and-compare pose estimation: renderers (NeRF, mesh), crops, hypotheses, networks,
+training and estimation. May import geometry, formats, assets, data, nerf and eval; never bpy."""
