@@ -19,11 +19,11 @@ import yaml
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from nerfpose.farm import run_job  # noqa: E402
-from nerfpose.build import write_models  # noqa: E402
-from nerfpose.manifest import load_manifest  # noqa: E402
-from nerfpose.plan import plan  # noqa: E402
-from nerfpose.resolve import load_object_asset  # noqa: E402
+from nerfpose.farm.run import run_job  # noqa: E402
+from nerfpose.farm.build import write_models  # noqa: E402
+from nerfpose.spec.manifest import load_manifest  # noqa: E402
+from nerfpose.farm.plan import plan  # noqa: E402
+from nerfpose.spec.resolve import load_object_asset  # noqa: E402
 
 
 def bench_manifest(size: int, elevations: int, azimuths: int) -> dict:

@@ -18,9 +18,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from nerfpose.build import build, prepare  # noqa: E402
-from nerfpose.farm import run_dask, run_local  # noqa: E402
-from nerfpose.plan import Job, spec_hash  # noqa: E402
+from nerfpose.farm.build import build, prepare  # noqa: E402
+from nerfpose.farm.run import run_dask, run_local  # noqa: E402
+from nerfpose.farm.plan import Job, spec_hash  # noqa: E402
 
 
 def noop_jobs(n: int, tag: str) -> list[Job]:

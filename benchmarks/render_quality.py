@@ -28,13 +28,13 @@ from PIL import Image
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from nerfpose.build import write_models  # noqa: E402
-from nerfpose.farm import log_path, run_job  # noqa: E402
+from nerfpose.farm.build import write_models  # noqa: E402
+from nerfpose.farm.run import log_path, run_job  # noqa: E402
 from nerfpose.nerf.metrics import psnr, ssim  # noqa: E402
-from nerfpose.manifest import LightPathsSpec, load_manifest  # noqa: E402
-from nerfpose.plan import plan  # noqa: E402
-from nerfpose.render_presets import BLENDER_DEFAULTS, BLENDERPROC_LIGHT_PATHS, PRESETS, REFERENCE  # noqa: E402
-from nerfpose.resolve import load_object_asset  # noqa: E402
+from nerfpose.spec.manifest import LightPathsSpec, load_manifest  # noqa: E402
+from nerfpose.farm.plan import plan  # noqa: E402
+from nerfpose.spec.render_presets import BLENDER_DEFAULTS, BLENDERPROC_LIGHT_PATHS, PRESETS, REFERENCE  # noqa: E402
+from nerfpose.spec.resolve import load_object_asset  # noqa: E402
 
 OBJECTS = {"glass": {"id": 1, "mesh": {"procedural": "beaker"}, "shader": "glass/clear"},
            "metal": {"id": 3, "mesh": {"procedural": "hex_nut"}, "shader": "metal/polished_steel"}}
@@ -66,7 +66,7 @@ def render(manifest_path: Path, settings: dict, out: Path, cache: Path | None) -
     job = plan(manifest, assets)[0]
     # Only the first sphere's view is kept: the rig has one view per sphere.
     spec = {**job.spec, "views": job.spec["views"][:1], "splits": {"train": [0], "val": [], "test": []}}
-    from nerfpose.plan import Job, spec_hash
+    from nerfpose.farm.plan import Job, spec_hash
 
     job = Job(job.job_id, job.kind, job.outputs, spec, spec_hash(spec), 1)
     key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]

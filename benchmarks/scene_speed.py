@@ -23,12 +23,12 @@ import yaml
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from nerfpose.build import write_models  # noqa: E402
-from nerfpose.farm import run_job  # noqa: E402
+from nerfpose.farm.build import write_models  # noqa: E402
+from nerfpose.farm.run import run_job  # noqa: E402
 from nerfpose.formats.bop import write_camera_json  # noqa: E402
-from nerfpose.manifest import load_manifest  # noqa: E402
-from nerfpose.plan_scenes import plan_scene_jobs  # noqa: E402
-from nerfpose.resolve import load_object_asset  # noqa: E402
+from nerfpose.spec.manifest import load_manifest  # noqa: E402
+from nerfpose.farm.plan_scenes import plan_scene_jobs  # noqa: E402
+from nerfpose.spec.resolve import load_object_asset  # noqa: E402
 
 PARTS = ("setup_s", "physics_s", "render_s", "gt_s", "write_s")
 

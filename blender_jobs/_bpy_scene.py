@@ -69,7 +69,7 @@ def select_device(scene: bpy.types.Scene, device: str, gpu_index: int | None = N
 
 
 def configure_cycles(scene: bpy.types.Scene, render: dict, width: int, height: int, seed: int) -> None:
-    """Apply a render-settings dict (see nerfpose.manifest.RenderSpec) to the scene."""
+    """Apply a render-settings dict (see nerfpose.spec.manifest.RenderSpec) to the scene."""
     c = scene.cycles
     c.samples = int(render["samples"])
     c.use_adaptive_sampling = render["adaptive_threshold"] > 0

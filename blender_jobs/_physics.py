@@ -25,8 +25,8 @@ import numpy as np
 
 from blender_jobs import _bpy_scene as bs
 from nerfpose.geometry import make_pose
-from nerfpose.plan_scenes import bounding_sphere, max_motion, sample_drop_poses
-from nerfpose.seeding import rng_for
+from nerfpose.farm.plan_scenes import bounding_sphere, max_motion, sample_drop_poses
+from nerfpose.spec.seeding import rng_for
 
 FLOOR_THICKNESS_M = 0.2  # a thick box: Bullet handles thin boxes and large margins poorly
 LEFT_FLOOR_BELOW_M = 0.02  # centre this far under the floor surface: it fell off the edge

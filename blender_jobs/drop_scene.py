@@ -1,7 +1,7 @@
 """Scene job: objects dropped by physics onto a textured floor, written as BOP scenes.
 
 Run as ``python -m blender_jobs.drop_scene SPEC.json`` (one process per group of scenes;
-the spec comes from ``nerfpose.plan_scenes``). For each scene of the group:
+the spec comes from ``nerfpose.farm.plan_scenes``). For each scene of the group:
 
 1. **Drop** (``_physics.drop``): collision-free random start poses, a Bullet rigid-body run
    with a settle test; objects that leave the floor or never rest are removed and logged.
@@ -44,9 +44,9 @@ from blender_jobs._room import wall_material
 from nerfpose.formats import bop
 from nerfpose.formats.images import read_exr_channels, strip_png_metadata
 from nerfpose.geometry import cv_to_gl
-from nerfpose.plan_scenes import floor_pose, in_image, sample_view, too_close
-from nerfpose.seeding import rng_for
-from nerfpose.shaders import principled_inputs
+from nerfpose.farm.plan_scenes import floor_pose, in_image, sample_view, too_close
+from nerfpose.spec.seeding import rng_for
+from nerfpose.spec.shaders import principled_inputs
 
 MARKER = "_complete.json"
 GT_CANVAS = 3  # the ground-truth canvas is 3x the image, as the BOP toolkit's calc_gt_info renders
@@ -292,7 +292,7 @@ def _pose(T: np.ndarray) -> list[list[float]]:
 def write_scene_record(spec: dict, scene_spec: dict, folder: Path, result: DropResult, T_world_obj, views, rejected: int,
                        T_world_floor: np.ndarray, device: str, overlay_view: int) -> None:
     """``nerfpose_scene.json``: our extras beside the BOP files (BOP tools ignore the file)."""
-    from nerfpose.plan import spec_hash
+    from nerfpose.farm.plan import spec_hash
 
     sim = result.sim
     kept = []
@@ -324,7 +324,7 @@ def write_scene_record(spec: dict, scene_spec: dict, folder: Path, result: DropR
 
 
 def write_overlay(folder: Path, scene_id: int, im_id: int, out_root: Path) -> None:
-    from nerfpose.viz_bop import overlay_scene
+    from nerfpose.viz.bop import overlay_scene
 
     overlay_scene(folder.parent.parent, folder.parent.name, scene_id, im_id, folder / "overlay.png", models_root=out_root)
 

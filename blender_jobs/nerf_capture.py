@@ -1,7 +1,7 @@
 """NeRF capture job: one object in a textured cube, cameras on concentric spheres.
 
 Run as ``python -m blender_jobs.nerf_capture SPEC.json`` (one process per job). The spec
-file holds ``{"spec": <the hashed job spec from nerfpose.plan>, "run": {"work_dir": ...,
+file holds ``{"spec": <the hashed job spec from nerfpose.farm.plan>, "run": {"work_dir": ...,
 "out_root": ...}}``. The job owns ``work_dir`` and leaves there a complete capture folder
 (DESIGN §4) ending with the ``_complete.json`` marker; the runner renames it into place.
 
@@ -28,7 +28,7 @@ from blender_jobs import _bpy_scene as bs
 from blender_jobs._room import build_room
 from nerfpose.formats.images import read_exr_channels, strip_png_metadata, write_depth_exr, write_mask_png
 from nerfpose.formats.nerf_capture import build_transforms, frame_names, write_json
-from nerfpose.shaders import principled_inputs
+from nerfpose.spec.shaders import principled_inputs
 
 OBJECT_PASS_INDEX = 1
 MARKER = "_complete.json"
@@ -135,7 +135,7 @@ def write_metadata(spec: dict, spec_hash: str, work: Path, device: str) -> None:
 
 
 def write_pictures(spec: dict, work: Path) -> None:
-    from nerfpose.viz import contact_sheet, plot_rig
+    from nerfpose.viz.rig import contact_sheet, plot_rig
 
     n = len(spec["views"])
     contact_sheet([work / frame_names(i)["file_path"] for i in range(n)], work / "contact_sheet.png")

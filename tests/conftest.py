@@ -31,7 +31,7 @@ def smoke_data(**overrides) -> dict:
 
 
 def build(manifest: Path, out: Path) -> Path:
-    from nerfpose.build import build as run_build
+    from nerfpose.farm.build import build as run_build
 
     assert run_build(manifest, out, workers=1, progress=False) == 0
     return out

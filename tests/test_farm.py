@@ -14,10 +14,10 @@ import pytest
 import yaml
 
 from conftest import REPO, build, smoke_data, write_manifest
-from nerfpose.build import prepare, status, write_models
+from nerfpose.farm.build import prepare, status, write_models
 from nerfpose.cli import main
-from nerfpose.farm import run_job, run_local
-from nerfpose.index import load_index, verify, write_index
+from nerfpose.farm.run import run_job, run_local
+from nerfpose.farm.index import load_index, verify, write_index
 
 
 def farm_manifest(tmp: Path, views_az: int = 4, **render) -> Path:
@@ -125,7 +125,7 @@ def test_crash_is_retried_and_reported_while_others_complete(tmp_path):
     frames = [json.loads(ln) for ln in (out / "records" / "nerf_frames.jsonl").read_text().splitlines()]
     assert len(frames) == prep.jobs[0].n_images and {f["object_id"] for f in frames} == {1}
     # status: reads the plan record written by a build; write one the way build() does
-    from nerfpose.build import write_plan_record
+    from nerfpose.farm.build import write_plan_record
     write_plan_record(out, prep)
     rows, _ = status(out)
     assert {r["job_id"]: r["state"] for r in rows} == {"capture/obj_000001": "done", "capture/obj_000002": "failed"}
@@ -189,7 +189,7 @@ def _annotations(root: Path) -> dict:
 
 def test_dask_local_cluster_builds_the_same_index(tmp_path, dask_cluster, smoke_build):
     out = tmp_path / "dask"
-    from nerfpose.build import build as run_build
+    from nerfpose.farm.build import build as run_build
 
     assert run_build(REPO / "manifests" / "smoke.yaml", out, scheduler=dask_cluster.scheduler_address, progress=False) == 0
     assert dask_cluster.scheduler_address.startswith("tcp://127.0.0.1:")

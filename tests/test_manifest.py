@@ -11,7 +11,7 @@ import yaml
 
 from conftest import REPO, smoke_data
 from nerfpose.cli import main
-from nerfpose.manifest import load_manifest
+from nerfpose.spec.manifest import load_manifest
 
 
 def _set(data: dict, path: str, value) -> dict:

@@ -10,9 +10,9 @@ import trimesh
 import yaml
 
 from conftest import REPO
-from nerfpose.build import prepare
+from nerfpose.farm.build import prepare
 from nerfpose.cli import main
-from nerfpose.manifest import ManifestError, load_manifest
+from nerfpose.spec.manifest import ManifestError, load_manifest
 
 LIBS = {"YCBV_MODELS": 3, "HOPE_MODELS": 2, "HB_MODELS": 2, "RUAPC_MODELS": 1, "TLESS_MODELS": 2}
 

@@ -11,8 +11,8 @@ import pytest
 from PIL import Image
 
 from conftest import REPO, build, smoke_data, write_manifest
-from nerfpose.manifest import load_manifest
-from nerfpose.render_presets import BLENDERPROC_LIGHT_PATHS, PRESETS
+from nerfpose.spec.manifest import load_manifest
+from nerfpose.spec.render_presets import BLENDERPROC_LIGHT_PATHS, PRESETS
 
 
 def _glass_manifest(tmp, name, render):

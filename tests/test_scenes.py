@@ -21,14 +21,14 @@ from PIL import Image
 from scipy.spatial.distance import pdist
 
 from conftest import iou, smoke_data, write_manifest
-from nerfpose.build import write_models
-from nerfpose.farm import run_job
+from nerfpose.farm.build import write_models
+from nerfpose.farm.run import run_job
 from nerfpose.formats import bop
-from nerfpose.manifest import ManifestError, load_manifest
-from nerfpose.plan import plan
-from nerfpose.plan_scenes import draw_scene_objects, plan_scene_jobs, scene_spec_hashes
-from nerfpose.resolve import load_object_asset
-from nerfpose.seeding import derive_seed
+from nerfpose.spec.manifest import ManifestError, load_manifest
+from nerfpose.farm.plan import plan
+from nerfpose.farm.plan_scenes import draw_scene_objects, plan_scene_jobs, scene_spec_hashes
+from nerfpose.spec.resolve import load_object_asset
+from nerfpose.spec.seeding import derive_seed
 
 GLASS, METAL = {1, 2}, {3, 4}
 SCENES = {
@@ -540,7 +540,7 @@ def test_floor_texture_folder(tmp_path):
 
 
 def test_overlay_picture(scenes_out):
-    from nerfpose.viz_bop import AXIS_COLOURS, COLOURS
+    from nerfpose.viz.bop import AXIS_COLOURS, COLOURS
 
     for sdir in scene_dirs(scenes_out):
         img = np.asarray(Image.open(sdir / "overlay.png").convert("RGB"))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from nerfpose.shaders import ShaderError, load_preset_file, load_presets, principled_inputs
+from nerfpose.spec.shaders import ShaderError, load_preset_file, load_presets, principled_inputs
 
 
 def test_presets_load_with_several_per_family():

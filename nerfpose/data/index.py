@@ -12,7 +12,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
-from ..hashing import sha256_file
+from ..farm.hashing import sha256_file
 
 INDEX_NAME = "dataset.json"
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .assets import ObjectAsset, load_mesh, make_procedural
+from ..assets import ObjectAsset, load_mesh, make_procedural
 from .manifest import Manifest, ObjectSpec
 from .seeding import rng_for
 from .shaders import load_presets

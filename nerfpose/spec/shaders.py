@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-DEFAULT_SHADER_DIR = Path(__file__).resolve().parent.parent / "shaders"
+DEFAULT_SHADER_DIR = Path(__file__).resolve().parents[2] / "shaders"
 
 # Our parameter name -> Principled BSDF input (Blender 5.0 names) and its valid range.
 PRINCIPLED_INPUTS: dict[str, tuple[str, float, float]] = {

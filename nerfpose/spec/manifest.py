@@ -18,7 +18,7 @@ from typing import Literal, Union
 import yaml
 
 from .schema import SchemaError, load_dataclass
-from .manifest_scenes import ScenesSpec, validate_scenes
+from .scenes import ScenesSpec, validate_scenes
 
 MANIFEST_VERSION = 1
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff")
@@ -187,7 +187,7 @@ class LightPathsSpec:
 
 @dataclass(frozen=True)
 class RenderSpec:
-    """Cycles settings: a measured ``preset`` (nerfpose/render_presets.py) plus explicit overrides.
+    """Cycles settings: a measured ``preset`` (nerfpose/spec/render_presets.py) plus explicit overrides.
 
     After loading, every field holds a concrete value (the preset resolved), so job specs and
     the index record exactly what rendered.
@@ -249,7 +249,7 @@ class Manifest:
     capture: CaptureSpec = field(default_factory=CaptureSpec)
     render: RenderSpec = field(default_factory=RenderSpec)
     execution: ExecutionSpec = field(default_factory=ExecutionSpec)
-    scenes: ScenesSpec | None = None  # physics-dropped BOP scenes (manifest_scenes.py)
+    scenes: ScenesSpec | None = None  # physics-dropped BOP scenes (spec/scenes.py)
     # Where the manifest file lives: relative paths resolve against it. Not a YAML key.
     base_dir: Path = field(default=Path("."), compare=False, repr=False, init=False)
     # Field path of each object after library expansion, for error messages. Not a YAML key.
@@ -345,7 +345,7 @@ def load_manifest(path: str | Path) -> Manifest:
 def validate_resources(manifest: Manifest) -> None:
     """Checks that touch files: presets known, meshes load, texture folders hold images."""
     # Imported here: assets pulls in trimesh, which the schema-only path does not need.
-    from .assets import procedural_names
+    from ..assets import procedural_names
     from .resolve import load_object_asset
     from .shaders import ShaderError, load_presets
 

@@ -12,14 +12,14 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from .assets import write_bop_models
+from ..assets import write_bop_models
 from .estimate import estimate_job_seconds
-from .farm import JobResult, failure_path, is_complete, run_dask, run_local
+from .run import JobResult, failure_path, is_complete, run_dask, run_local
 from .index import write_index
 from .lock import BuildLock
-from .manifest import Manifest, load_manifest
+from ..spec.manifest import Manifest, load_manifest
 from .plan import Job, plan
-from .resolve import load_object_asset
+from ..spec.resolve import load_object_asset
 
 PLAN_RECORD = "build.json"
 
@@ -164,7 +164,7 @@ def check_device(manifest: Manifest) -> str | None:
     device = manifest.render.device
     if device == "cpu":
         return None
-    from .farm import REPO_ROOT
+    from .run import REPO_ROOT
 
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
     proc = subprocess.run([sys.executable, "-m", "blender_jobs.probe_device"], capture_output=True, text=True, env=env, cwd=REPO_ROOT)
@@ -186,8 +186,8 @@ def write_extra_root_files(prep: Prepared, out_root: Path) -> None:
     """Root files other stages need before their jobs run (hook for the scenes' camera.json)."""
     sc = prep.manifest.scenes
     if sc is not None:
-        from .formats.bop import write_camera_json
-        from .geometry import intrinsics_from_fov
+        from ..formats.bop import write_camera_json
+        from ..geometry import intrinsics_from_fov
 
         write_camera_json(out_root, intrinsics_from_fov(*sc.resolution, sc.fov_deg), *sc.resolution)
 

@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .assets import ObjectAsset
-from .formats.nerf_capture import crop_box_radius, ngp_scale_and_aabb
-from .geometry import concentric_sphere_rig, cv_to_gl, intrinsics_from_fov, split_views
-from .manifest import Manifest, ObjectSpec, texture_images
-from .resolve import draw_material, load_object_asset, object_name
-from .seeding import cycles_seed, derive_seed, rng_for
+from .. import __version__
+from ..assets import ObjectAsset
+from ..formats.nerf_capture import crop_box_radius, ngp_scale_and_aabb
+from ..geometry import concentric_sphere_rig, cv_to_gl, intrinsics_from_fov, split_views
+from ..spec.manifest import Manifest, ObjectSpec, texture_images
+from ..spec.resolve import draw_material, load_object_asset, object_name
+from ..spec.seeding import cycles_seed, derive_seed, rng_for
 
 WALL_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 PROCEDURAL_TEXTURES = ("checker", "bricks", "voronoi", "noise", "wave", "magic")

@@ -25,7 +25,7 @@ from typing import Callable
 from .plan import Job, write_spec
 
 MARKER = "_complete.json"
-REPO_ROOT = Path(__file__).resolve().parent.parent
+REPO_ROOT = Path(__file__).resolve().parents[2]
 _VIEW_LINE = re.compile(r"\[\w+\] view (\d+)/(\d+)")
 
 

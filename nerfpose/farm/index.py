@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from . import __version__
-from .farm import is_complete
-from .geometry import from_integer_centre_K, gl_to_cv
-from .manifest import Manifest
+from .. import __version__
+from .run import is_complete
+from ..geometry import from_integer_centre_K, gl_to_cv
+from ..spec.manifest import Manifest
 from .plan import Job
-from .resolve import draw_material, object_name
+from ..spec.resolve import draw_material, object_name
 from .hashing import sha256_file
 
 INDEX_NAME = "dataset.json"

@@ -20,14 +20,14 @@ from dataclasses import asdict
 
 import numpy as np
 
-from . import __version__
-from .assets import ObjectAsset
-from .formats.bop import DEPTH_SCALE
-from .geometry import intrinsics_from_fov, look_at, make_pose
-from .manifest import Manifest, ObjectSpec, texture_images
+from .. import __version__
+from ..assets import ObjectAsset
+from ..formats.bop import DEPTH_SCALE
+from ..geometry import intrinsics_from_fov, look_at, make_pose
+from ..spec.manifest import Manifest, ObjectSpec, texture_images
 from .plan import PROCEDURAL_TEXTURES, Job, model_relpath, spec_hash
-from .resolve import draw_material, load_object_asset, object_name
-from .seeding import cycles_seed, derive_seed, rng_for
+from ..spec.resolve import draw_material, load_object_asset, object_name
+from ..spec.seeding import cycles_seed, derive_seed, rng_for
 
 SPLIT = "train_pbr"
 
