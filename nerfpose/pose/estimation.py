@@ -1,0 +1,357 @@
+"""Render-and-compare pose estimation of one object in one image (MegaPose's inference).
+
+``PoseEstimator.estimate(rgb, K, obj_id, box)``:
+
+1. coarse: the 104 rotations of ``hypotheses.coarse_rotations`` placed by
+   ``hypotheses.initial_poses`` so each projected model fits the box; one crop camera K'
+   from the box (``crops.crop_cameras``), the observed image resampled into it
+   (``crops.crop_images``) and every hypothesis rendered *at* K' (``render_batch``, never
+   cut out of a larger render); the coarse network scores all 104 in batches; the best
+   (highest logit) goes on;
+2. refiner, ``iterations`` times: crop camera from the current pose's projected model box,
+   observed crop, render at K', network, ``update.apply_refiner_update``; the pose is detached
+   between iterations (inference runs under ``torch.no_grad`` anyway).
+
+``refine(rgb, K, obj_id, T_init)`` runs step 2 only (MegaPose refining external estimates).
+The score is the coarse network's probability of the chosen hypothesis (sigmoid of its
+logit); a refined external estimate keeps the score it came with.
+
+Timings (seconds, wall clock): ``render_s`` (all renders), ``network_s`` (forward passes,
+synchronised on CUDA), ``total_s``, ``n_renders`` and ``render_per_hypothesis_s`` (the
+coarse stage's render time / number of hypotheses).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from . import crops, hypotheses
+from .checkpoint import PoseCheckpoint
+from .errors import PoseInputError
+from .update import apply_refiner_update
+
+
+@dataclass
+class Timings:
+    """Where one estimate's time went (seconds)."""
+
+    render_s: float = 0.0
+    network_s: float = 0.0
+    total_s: float = 0.0
+    n_renders: int = 0
+    coarse_render_s: float = 0.0
+    n_hypotheses: int = 0
+    per_iteration: list[dict] = field(default_factory=list)
+
+    @property
+    def render_per_hypothesis_s(self) -> float:
+        return self.coarse_render_s / self.n_hypotheses if self.n_hypotheses else 0.0
+
+    def as_dict(self) -> dict:
+        return {"render_s": self.render_s, "network_s": self.network_s, "total_s": self.total_s,
+                "n_renders": self.n_renders, "coarse_render_s": self.coarse_render_s,
+                "n_hypotheses": self.n_hypotheses, "render_per_hypothesis_s": self.render_per_hypothesis_s}
+
+
+def render_input(renders: dict, channels: int) -> torch.Tensor:
+    """The network's rendered input (B, C, h, w) from a renderer's output.
+
+    C = 3: the RGB render (premultiplied over black); C = 4: RGB + alpha. The same layout the
+    trainer feeds (nerfpose/pose/training.py).
+    """
+    rgb = torch.as_tensor(np.asarray(renders["rgb"]), dtype=torch.float32)
+    if rgb.ndim == 3:
+        rgb = rgb[None]
+    x = rgb.permute(0, 3, 1, 2)
+    if channels == 3:
+        return x.contiguous()
+    if channels == 4:
+        a = torch.as_tensor(np.asarray(renders["alpha"]), dtype=torch.float32).reshape(x.shape[0], 1, *x.shape[2:])
+        return torch.cat([x, a], dim=1).contiguous()
+    raise PoseInputError(f"render_channels {channels}: this estimator renders 3 (RGB) or 4 (RGB + alpha) channels")
+
+
+def check_checkpoints(coarse: PoseCheckpoint | None, refiner: PoseCheckpoint) -> None:
+    """Heads, crop sizes and render channels must be usable together (PoseInputError otherwise)."""
+    for ck, head, opt in ((coarse, "coarse", "--coarse"), (refiner, "refiner", "--refiner")):
+        if ck is None:
+            continue
+        if ck.head != head:
+            raise PoseInputError(f"{ck.path}: a {ck.head} checkpoint given as {opt}, expected a {head} checkpoint")
+        w, h = ck.crop_size
+        if w <= 0 or h <= 0:
+            raise PoseInputError(f"{ck.path}: crop_size {ck.crop_size}, expected positive (width, height)")
+        net_c = int(getattr(ck.network, "render_channels", ck.render_channels))
+        tc = ck.train_config.get("render_channels", net_c)
+        if net_c != ck.render_channels or int(tc) != net_c:
+            raise PoseInputError(f"{ck.path}: render_channels inconsistent (network {net_c}, "
+                                 f"checkpoint {ck.render_channels}, training config {tc})")
+        if net_c not in (3, 4):
+            raise PoseInputError(f"{ck.path}: render_channels {net_c}, this estimator renders 3 or 4")
+
+
+class PoseEstimator:
+    """Coarse (optional) + refiner render-and-compare for objects with a renderer each.
+
+    ``renderers``: obj_id → renderer with ``render_batch(K, T_cam_obj, w, h)``.
+    ``points``: obj_id → (N, 3) model points (metres) for box fitting and projected boxes;
+    when omitted they are taken from the renderer's mesh (``renderer.mesh.vertices``).
+    """
+
+    def __init__(self, coarse: PoseCheckpoint | None, refiner: PoseCheckpoint, renderers: dict,
+                 iterations: int = 3, points: dict[int, np.ndarray] | None = None,
+                 batch_size: int = 32, max_points: int = 2000, seed: int = 0):
+        check_checkpoints(coarse, refiner)
+        if int(iterations) < 0:
+            raise ValueError(f"iterations: expected >= 0, got {iterations}")
+        self.coarse, self.refiner, self.renderers = coarse, refiner, renderers
+        self.iterations, self.batch_size = int(iterations), int(batch_size)
+        self.device = next(refiner.network.parameters()).device
+        rng = np.random.default_rng(seed)
+        self.points: dict[int, np.ndarray] = {}
+        for oid, r in renderers.items():
+            p = None if points is None else points.get(oid)
+            if p is None and getattr(r, "mesh", None) is not None:
+                p = np.asarray(r.mesh.vertices, dtype=np.float64)
+            if p is None:
+                raise PoseInputError(f"object {oid}: no model points given and its renderer has no mesh")
+            p = np.asarray(p, dtype=np.float64)
+            if len(p) > max_points:  # box fitting only needs the hull; a subset keeps it fast
+                p = p[rng.choice(len(p), max_points, replace=False)]
+            self.points[int(oid)] = p
+        self.rotations = hypotheses.coarse_rotations()
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def _sync(self) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    def _renderer(self, obj_id: int):
+        try:
+            return self.renderers[int(obj_id)]
+        except KeyError:
+            raise PoseInputError(f"object {obj_id}: no renderer loaded (renderers for {sorted(self.renderers)})") from None
+
+    @staticmethod
+    def _image_tensor(rgb: np.ndarray, device) -> torch.Tensor:
+        a = np.asarray(rgb)
+        if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
+            raise ValueError(f"rgb: expected an (H, W, 3) uint8 image, got {a.shape} {a.dtype}")
+        return torch.from_numpy(np.array(a, copy=True)).to(device).permute(2, 0, 1)[None].float().div_(255.0)
+
+    def _render(self, obj_id, K_crop, T, w, h, tm: Timings) -> dict:
+        t0 = time.perf_counter()
+        out = self._renderer(obj_id).render_batch(K_crop, T, w, h)
+        dt = time.perf_counter() - t0
+        tm.render_s += dt
+        tm.n_renders += len(T)
+        return out, dt
+
+    def _network(self, ck: PoseCheckpoint, observed: torch.Tensor, rendered: torch.Tensor, tm: Timings) -> torch.Tensor:
+        self._sync()
+        t0 = time.perf_counter()
+        outs = []
+        for i in range(0, rendered.shape[0], self.batch_size):
+            r = rendered[i:i + self.batch_size].to(self.device)
+            o = observed.expand(r.shape[0], -1, -1, -1) if observed.shape[0] == 1 else observed[i:i + self.batch_size]
+            outs.append(ck.network(o, r))
+        out = torch.cat(outs)
+        self._sync()
+        tm.network_s += time.perf_counter() - t0
+        return out
+
+    # -- stages ------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def score_hypotheses(self, image: torch.Tensor, K: np.ndarray, obj_id: int, box, tm: Timings):
+        """(T (104, 4, 4), logits (104,)) for the coarse hypotheses fitted to ``box``."""
+        ck = self.coarse
+        w, h = ck.crop_size
+        T = hypotheses.initial_poses(self.rotations, K, box, self.points[int(obj_id)])
+        K_crop = crops.crop_cameras(K, np.asarray(box, dtype=np.float64)[None], w, h, ck.crop_scale)
+        observed = crops.crop_images(image, K[None], K_crop, w, h)
+        renders, dt = self._render(obj_id, np.repeat(K_crop, len(T), axis=0), T, w, h, tm)
+        tm.coarse_render_s += dt
+        tm.n_hypotheses += len(T)
+        logits = self._network(ck, observed, render_input(renders, ck.render_channels), tm)
+        return T, logits.float().cpu().numpy()
+
+    @torch.no_grad()
+    def refine_pose(self, image: torch.Tensor, K: np.ndarray, obj_id: int, T_init: np.ndarray,
+                    tm: Timings, iterations: int | None = None, trace: list | None = None) -> np.ndarray:
+        """``iterations`` refiner steps from ``T_init``; ``trace`` collects the pose after each."""
+        ck = self.refiner
+        w, h = ck.crop_size
+        T = np.asarray(T_init, dtype=np.float64).reshape(1, 4, 4).copy()
+        n = self.iterations if iterations is None else int(iterations)
+        for _ in range(n):
+            try:
+                box = crops.project_boxes(K, T, self.points[int(obj_id)])
+                K_crop = crops.crop_cameras(K, box, w, h, ck.crop_scale)
+            except ValueError:
+                # the pose left the camera's front (an untrained or diverging refiner): no
+                # crop can be made, so keep the last valid pose rather than fail the image
+                tm.per_iteration.append({"stopped": "pose behind the camera"})
+                break
+            observed = crops.crop_images(image, K[None], K_crop, w, h)
+            renders, _ = self._render(obj_id, K_crop, T, w, h, tm)
+            out = self._network(ck, observed, render_input(renders, ck.render_channels), tm)
+            T_new = apply_refiner_update(torch.from_numpy(T), torch.from_numpy(K_crop), out.double().cpu())
+            T = T_new.numpy().copy()  # detached: the next iteration starts from plain numbers
+            if trace is not None:
+                trace.append(T[0].copy())
+        return T[0]
+
+    # -- public API --------------------------------------------------------------------------
+
+    def estimate(self, rgb: np.ndarray, K: np.ndarray, obj_id: int, box) -> tuple[np.ndarray, float, dict]:
+        """(T_cam_obj (4, 4) float64, score in [0, 1], timings dict) for the object in ``box``."""
+        if self.coarse is None:
+            raise PoseInputError("estimate needs a coarse checkpoint (or use refine with initial poses)")
+        t0 = time.perf_counter()
+        tm = Timings()
+        K = np.asarray(K, dtype=np.float64)
+        image = self._image_tensor(rgb, self.device)
+        T_hyp, logits = self.score_hypotheses(image, K, obj_id, box, tm)
+        best = int(np.argmax(logits))
+        score = float(1.0 / (1.0 + np.exp(-float(logits[best]))))
+        T = self.refine_pose(image, K, obj_id, T_hyp[best], tm)
+        tm.total_s = time.perf_counter() - t0
+        return T, score, tm.as_dict()
+
+    def refine(self, rgb: np.ndarray, K: np.ndarray, obj_id: int, T_init: np.ndarray,
+               iterations: int | None = None, trace: list | None = None) -> tuple[np.ndarray, dict]:
+        """(T_cam_obj, timings) after the refiner alone from ``T_init``."""
+        t0 = time.perf_counter()
+        tm = Timings()
+        K = np.asarray(K, dtype=np.float64)
+        image = self._image_tensor(rgb, self.device)
+        T = self.refine_pose(image, K, obj_id, T_init, tm, iterations, trace)
+        tm.total_s = time.perf_counter() - t0
+        return T, tm.as_dict()
+
+
+# -- a whole split -----------------------------------------------------------------------------
+
+
+def _read_rgb(path) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB")).copy()
+
+
+def _silhouettes(renderers: dict, K: np.ndarray, poses: list[tuple[int, np.ndarray]], w: int, h: int, scale: int):
+    """Mesh silhouettes at the full-image K, up-scaled ``scale`` times (sharp contours)."""
+    Ks = np.diag([scale, scale, 1.0]) @ K
+    out = []
+    for obj_id, T in poses:
+        if T[2, 3] <= 0:
+            continue
+        out.append((obj_id, renderers[obj_id](Ks, T, w * scale, h * scale)["alpha"] > 0.5))
+    return out
+
+
+def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str | None, refiner: str,
+                     out_csv: str, iterations: int = 3, detections: str = "gt", init_poses: str | None = None,
+                     viz_dir: str | None = None, nerf_root: str | None = None, device: str = "auto",
+                     progress: bool = True) -> dict:
+    """Estimate every target of ``<dataset>/<split>`` and write a BOP19 results CSV.
+
+    Every input is checked first (dataset index and split, detections or initial poses,
+    checkpoints, renderers): a problem is a one-line :class:`PoseInputError` and nothing is
+    written. The CSV is written to a temporary name and renamed at the end. ``time`` is, per
+    image as BOP defines it, the seconds spent estimating all of that image's objects (image
+    decoding excluded). Returns a summary with the mean per-object timings.
+    """
+    from pathlib import Path
+
+    from ..eval.results import Estimate, write_results
+    from ..formats.bop_read import BOPFormatError, read_model_points
+    from .checkpoint import load_pose_checkpoint, resolve_device
+    from .detections import load_inputs
+    from .renderers import load_renderers
+
+    # ---- validation: nothing below this block may fail on user input
+    inputs = load_inputs(dataset, split, detections=detections, init_poses=init_poses)
+    if init_poses is None and coarse is None:
+        raise PoseInputError("--coarse: a coarse checkpoint is needed unless --init-poses gives the poses to refine")
+    dev = resolve_device(device)
+    ck_refiner = load_pose_checkpoint(refiner, dev)
+    ck_coarse = load_pose_checkpoint(coarse, dev) if (coarse is not None and init_poses is None) else None
+    check_checkpoints(ck_coarse, ck_refiner)
+    obj_ids = sorted({t.obj_id for t in inputs.targets})
+    renderers = load_renderers(dataset, renderer_kind, obj_ids, nerf_root=nerf_root, device=str(dev))
+    try:
+        points = {o: read_model_points(str(dataset), o) for o in obj_ids}
+    except BOPFormatError as exc:
+        raise PoseInputError(" ".join(str(exc).split())) from None
+    viz_renderers = None
+    if viz_dir is not None:
+        viz_ids = sorted(set(obj_ids) | {g.obj_id for r in inputs.images.values() for g in r.gt})
+        viz_renderers = renderers if renderer_kind == "mesh" and set(viz_ids) <= set(obj_ids) \
+            else load_renderers(dataset, "mesh", viz_ids)
+    out_csv = Path(out_csv)
+    if out_csv.exists() and out_csv.is_dir():
+        raise PoseInputError(f"--out {out_csv}: is a folder, expected a results CSV path")
+    estimator = PoseEstimator(ck_coarse, ck_refiner, renderers, iterations=iterations, points=points)
+
+    # ---- work, object by object (one progress bar each), timed per image
+    from tqdm import tqdm
+
+    by_obj: dict[int, list] = {}
+    for t in inputs.targets:
+        by_obj.setdefault(t.obj_id, []).append(t)
+    results: list[tuple] = []   # (target, T, score, timings)
+    image_time: dict[tuple[int, int], float] = {}
+    cache: dict[tuple[int, int], np.ndarray] = {}
+    for oid in sorted(by_obj):
+        for t in tqdm(by_obj[oid], desc=f"pose obj {oid}", unit="obj", disable=not progress, dynamic_ncols=True):
+            key = (t.scene_id, t.im_id)
+            if key not in cache:
+                if len(cache) >= 64:
+                    cache.pop(next(iter(cache)))
+                cache[key] = _read_rgb(inputs.images[key].rgb_path)
+            rgb, K = cache[key], inputs.images[key].K
+            if t.T_init is not None:
+                T, tm = estimator.refine(rgb, K, oid, t.T_init)
+                score = t.score
+            else:
+                T, score, tm = estimator.estimate(rgb, K, oid, t.box)
+                score *= t.score
+            image_time[key] = image_time.get(key, 0.0) + tm["total_s"]
+            results.append((t, T, score, tm))
+
+    estimates = [Estimate(t.scene_id, t.im_id, t.obj_id, float(s), T[:3, :3].copy(), T[:3, 3].copy(),
+                          float(image_time[(t.scene_id, t.im_id)])) for t, T, s, _ in results]
+    estimates.sort(key=lambda e: (e.scene_id, e.im_id, e.obj_id))
+    tmp = out_csv.with_name(f".{out_csv.name}.tmp")
+    write_results(str(tmp), estimates)
+    os.replace(tmp, out_csv)
+
+    if viz_dir is not None:
+        from ..viz.pose import picture_scale, save_pose_comparison
+
+        per_image: dict[tuple[int, int], list] = {}
+        for t, T, _, _ in results:
+            per_image.setdefault((t.scene_id, t.im_id), []).append((t.obj_id, T))
+        for key, poses in sorted(per_image.items()):
+            rec = inputs.images[key]
+            rgb = _read_rgb(rec.rgb_path)
+            h, w = rgb.shape[:2]
+            s = picture_scale(w)
+            est = _silhouettes(viz_renderers, rec.K, poses, w, h, s)
+            gt = _silhouettes(viz_renderers, rec.K, [(g.obj_id, g.T_cam_obj) for g in rec.gt if g.visib_fract > 0], w, h, s)
+            save_pose_comparison(Path(viz_dir) / f"{key[0]:06d}_{key[1]:06d}.png", rgb, est, gt, s)
+
+    keys = ("render_s", "network_s", "total_s", "render_per_hypothesis_s")
+    mean = {k: float(np.mean([r[3][k] for r in results])) if results else 0.0 for k in keys}
+    return {"out": str(out_csv), "n_estimates": len(results), "n_images": len(image_time),
+            "mean_per_object": mean, "device": str(dev), "renderer": renderer_kind,
+            "refiner_step": ck_refiner.step, "coarse_step": ck_coarse.step if ck_coarse else None}
