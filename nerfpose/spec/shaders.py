@@ -1,4 +1,4 @@
-"""Glass and metal material presets (``shaders/*.yaml``) and the once-per-object draw.
+"""Glass, metal and opaque (diffuse) material presets (``shaders/*.yaml``) and the once-per-object draw.
 
 A preset maps Principled BSDF parameters to a fixed value or a ``[lo, hi]`` range (colours:
 one range per RGB channel). An object draws its material once from its own seed; the drawn
@@ -30,6 +30,14 @@ PRINCIPLED_INPUTS: dict[str, tuple[str, float, float]] = {
     "specular_ior_level": ("Specular IOR Level", 0.0, 1.0),
 }
 COLOR_INPUTS: dict[str, str] = {"base_color": "Base Color"}
+
+# Rules a whole family keeps. An opaque (diffuse) preset must draw no transmission and no
+# metal, whatever its ranges say, and needs a base colour: the pose stage renders it with that
+# albedo (display_albedo).
+FAMILY_RULES: dict[str, dict[str, tuple[str, ...]]] = {
+    "diffuse": {"required": ("base_color",), "zero": ("metallic", "transmission")},
+}
+OPAQUE_FAMILIES = ("diffuse",)
 
 
 class ShaderError(ValueError):
@@ -78,6 +86,18 @@ def _check_scalar(spec, where: str, lo: float, hi: float) -> None:
             raise ShaderError(f"{where}: expected values in [{lo}, {hi}], got {spec!r}")
 
 
+def _check_family_rules(family: str, params: dict, where: str) -> None:
+    rules = FAMILY_RULES.get(family, {})
+    for name in rules.get("required", ()):
+        if name not in params:
+            raise ShaderError(f"{where}.params.{name}: a {family} preset needs {name}")
+    for name in rules.get("zero", ()):
+        spec = params.get(name, 0.0)
+        vals = list(spec) if isinstance(spec, (list, tuple)) else [spec]
+        if any(v != 0 for v in vals):
+            raise ShaderError(f"{where}.params.{name}: a {family} (opaque) preset must have {name} 0, got {spec!r}")
+
+
 def load_preset_file(path: Path) -> dict[str, ShaderPreset]:
     """Parse and check one preset file; returns ``{family/name: preset}``."""
     try:
@@ -104,6 +124,7 @@ def load_preset_file(path: Path) -> dict[str, ShaderPreset]:
             else:
                 known = ", ".join(sorted([*PRINCIPLED_INPUTS, *COLOR_INPUTS]))
                 raise ShaderError(f"{where}.params.{pname}: unknown parameter (expected one of: {known})")
+        _check_family_rules(family, body["params"], where)
         preset = ShaderPreset(family, str(name), str(body.get("description", "")), dict(body["params"]))
         out[preset.key] = preset
     return out
@@ -142,3 +163,27 @@ def principled_inputs(material: dict) -> dict[str, float | tuple]:
         elif name in PRINCIPLED_INPUTS:
             out[PRINCIPLED_INPUTS[name][0]] = value
     return out
+
+
+def linear_to_srgb(c: float) -> float:
+    """The sRGB transfer function (IEC 61966-2-1): what Blender's Standard view transform
+    applies to scene-linear values before writing 8-bit PNGs."""
+    c = min(max(float(c), 0.0), 1.0)
+    return 12.92 * c if c <= 0.0031308 else 1.055 * c ** (1.0 / 2.4) - 0.055
+
+
+def display_albedo(material: dict | None) -> tuple[float, float, float] | None:
+    """The albedo the mesh renderer draws an object with: its drawn base colour, sRGB-encoded,
+    for an opaque (diffuse) material; None (the renderer's uniform grey) for anything else.
+
+    Why sRGB: the renderer shades in display values and is compared with 8-bit sRGB images.
+    A Lambert surface of linear albedo a under irradiance E shows srgb(a * E), and since the
+    sRGB curve is close to a power law, srgb(a * E) ~ srgb(a) * srgb(E): display albedo times
+    a display-space shading term, which is what the renderer computes.
+    """
+    if not material or str(material.get("preset", "")).split("/")[0] not in OPAQUE_FAMILIES:
+        return None
+    color = material.get("base_color")
+    if not isinstance(color, (list, tuple)) or len(color) != 3:
+        return None
+    return tuple(round(linear_to_srgb(c), 6) for c in color)
