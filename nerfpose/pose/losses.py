@@ -1,0 +1,115 @@
+"""Training losses: the refiner's disentangled point matching and the coarse stage's BCE.
+
+Refiner (CosyPose/MegaPose): the update predicted from ``T_in`` is split into its rotation,
+image-plane (xy) and depth parts (nerfpose.pose.update); each part is combined with the
+ground truth for the other two, so each is scored on its own:
+
+* rotation: (R', t_gt);
+* xy: (R_gt, [x'/z' * z_gt, y'/z' * z_gt, z_gt]) — the predicted image position at the
+  true depth;
+* depth: (R_gt, [x_gt, y_gt, z']).
+
+Each part's score is the mean over model points of the L1 distance (|dx| + |dy| + |dz|,
+metres) between the points under that pose and under the ground truth, minimised over the
+object's symmetries (the ground truth ``T_gt @ S`` for every symmetry transform ``S``), so a
+symmetric object posed by any of its equivalent poses costs nothing.
+
+Symmetries come from the ``models_info.json`` entries through nerfpose.eval.symmetries
+(continuous ones discretised as the BOP toolkit does): ``symmetry_stack``.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from nerfpose.eval.symmetries import DEFAULT_MAX_SYM_DISC_STEP, get_symmetry_transformations
+
+from .update import update_parts
+
+
+def symmetry_stack(model_info: Mapping, max_sym_disc_step: float = DEFAULT_MAX_SYM_DISC_STEP) -> np.ndarray:
+    """(S, 4, 4) float64 symmetry transforms (metres, identity first) of one models_info entry."""
+    syms = get_symmetry_transformations(model_info, max_sym_disc_step)
+    out = np.tile(np.eye(4), (len(syms), 1, 1))
+    for i, s in enumerate(syms):
+        out[i, :3, :3] = s.R
+        out[i, :3, 3] = s.t
+    return out
+
+
+def pad_symmetries(syms: Sequence, dtype=torch.float64, device=None) -> torch.Tensor:
+    """Per-sample stacks (S_i, 4, 4) as one (B, max S_i, 4, 4) tensor, padded with the
+    identity (a repeated identity does not change a minimum over symmetries)."""
+    stacks = [torch.as_tensor(np.asarray(s) if not isinstance(s, torch.Tensor) else s,
+                              dtype=dtype, device=device) for s in syms]
+    for i, s in enumerate(stacks):
+        if s.ndim != 3 or s.shape[1:] != (4, 4) or s.shape[0] == 0:
+            raise ValueError(f"syms[{i}]: expected (S, 4, 4) with S >= 1, got {tuple(s.shape)}")
+    n = max(s.shape[0] for s in stacks)
+    eye = torch.eye(4, dtype=dtype, device=device)
+    return torch.stack([torch.cat([s, eye.expand(n - s.shape[0], 4, 4)]) for s in stacks])
+
+
+def _as_sym_tensor(syms, B: int, like: torch.Tensor) -> torch.Tensor:
+    if syms is None:
+        return torch.eye(4, dtype=like.dtype, device=like.device).expand(B, 1, 4, 4)
+    if isinstance(syms, (list, tuple)):
+        syms = pad_symmetries(syms, like.dtype, like.device)
+    syms = torch.as_tensor(syms, dtype=like.dtype, device=like.device)
+    if syms.ndim != 4 or syms.shape[0] != B or syms.shape[2:] != (4, 4):
+        raise ValueError(f"syms: expected ({B}, S, 4, 4) or a list of {B} (S_i, 4, 4), got {tuple(syms.shape)}")
+    return syms
+
+
+def symmetric_point_distance(R_pred: torch.Tensor, t_pred: torch.Tensor, T_gt: torch.Tensor,
+                             points: torch.Tensor, syms) -> torch.Tensor:
+    """(B,) min over symmetries of the mean L1 distance of model points (B, N, 3)
+    under (R_pred (B,3,3), t_pred (B,3)) and under ``T_gt @ S``."""
+    B = T_gt.shape[0]
+    if points.ndim != 3 or points.shape[0] != B or points.shape[2] != 3:
+        raise ValueError(f"points: expected ({B}, N, 3), got {tuple(points.shape)}")
+    S = _as_sym_tensor(syms, B, T_gt)
+    T_sym = T_gt[:, None] @ S  # (B, S, 4, 4) the equivalent ground truths
+    gt = torch.einsum("bsij,bnj->bsni", T_sym[:, :, :3, :3], points) + T_sym[:, :, None, :3, 3]
+    pred = torch.einsum("bij,bnj->bni", R_pred, points) + t_pred[:, None, :]
+    dist = (gt - pred[:, None]).abs().sum(-1).mean(-1)  # (B, S)
+    return dist.min(dim=1).values
+
+
+def disentangled_point_matching(T_in: torch.Tensor, K_crop, out: torch.Tensor, T_gt: torch.Tensor,
+                                points: torch.Tensor, syms) -> dict[str, torch.Tensor]:
+    """Per-sample (B,) scores of the update's rotation, xy and depth parts (see module doc)."""
+    T_gt = T_gt.to(T_in.dtype)
+    points = torch.as_tensor(points, dtype=T_in.dtype, device=T_in.device)
+    R_new, _, z_new, xy_over_z = update_parts(T_in, K_crop, out)
+    R_gt, t_gt = T_gt[:, :3, :3], T_gt[:, :3, 3]
+    z_gt = t_gt[:, 2:3]
+    t_xy = torch.cat([xy_over_z * z_gt, z_gt], dim=1)
+    t_z = torch.cat([t_gt[:, :2], z_new[:, None]], dim=1)
+    return {
+        "rotation": symmetric_point_distance(R_new, t_gt, T_gt, points, syms),
+        "xy": symmetric_point_distance(R_gt, t_xy, T_gt, points, syms),
+        "depth": symmetric_point_distance(R_gt, t_z, T_gt, points, syms),
+    }
+
+
+def refiner_loss(T_in: torch.Tensor, K_crop, out: torch.Tensor, T_gt: torch.Tensor,
+                 points: torch.Tensor, syms) -> torch.Tensor:
+    """Scalar: batch mean of the three disentangled parts' sum (metres)."""
+    parts = disentangled_point_matching(T_in, K_crop, out, T_gt, points, syms)
+    return (parts["rotation"] + parts["xy"] + parts["depth"]).mean()
+
+
+def coarse_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Scalar binary cross-entropy of hypothesis logits (B,) against labels (B,) in {0, 1}."""
+    if logits.ndim != 1 or labels.shape != logits.shape:
+        raise ValueError(f"coarse_loss: expected logits (B,) and labels (B,), got {tuple(logits.shape)} "
+                         f"and {tuple(labels.shape)}")
+    labels = labels.to(logits.dtype)
+    if torch.any((labels != 0) & (labels != 1)):
+        raise ValueError("coarse_loss: labels must be 0 or 1")
+    return F.binary_cross_entropy_with_logits(logits, labels)

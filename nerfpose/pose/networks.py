@@ -1,0 +1,104 @@
+"""Coarse and refiner networks: a torchvision ResNet on the observed and rendered crops.
+
+MegaPose's layout: the observed crop (3 channels) and the render at the hypothesis or the
+current estimate (``render_channels``: RGB, optionally alpha/normals) are stacked as one
+(3 + C)-channel image; the ResNet's first convolution is widened to take it; global average
+pooling; one linear head. The coarse head gives one logit (is this hypothesis the right
+one?), the refiner head the 9 update numbers of ``nerfpose.pose.update``. No pretrained
+weights (none can be downloaded here): everything is trained from scratch.
+
+Backbones: ``resnet34`` (MegaPose's, default), ``resnet18``, and ``narrow`` for the CPU: the
+resnet18 layout (BasicBlocks, [2, 2, 2, 2]) at half the widths (32-64-128-256).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torchvision.models import resnet18, resnet34
+from torchvision.models.resnet import BasicBlock, ResNet
+
+HEAD_OUTPUTS = {"coarse": 1, "refiner": 9}
+BACKBONES = ("resnet34", "resnet18", "narrow")
+
+
+class NarrowResNet(ResNet):
+    """torchvision's ResNet-18 layout with every width halved (stem 32, stages 32..256)."""
+
+    def __init__(self, width: int = 32) -> None:
+        super().__init__(BasicBlock, [2, 2, 2, 2])
+        # Rebuild the stem and stages at the narrow widths (ResNet hard-codes 64..512).
+        self.inplanes = width
+        self.conv1 = nn.Conv2d(3, width, kernel_size=7, stride=2, padding=3, bias=False)
+        self.bn1 = nn.BatchNorm2d(width)
+        self.layer1 = self._make_layer(BasicBlock, width, 2)
+        self.layer2 = self._make_layer(BasicBlock, width * 2, 2, stride=2)
+        self.layer3 = self._make_layer(BasicBlock, width * 4, 2, stride=2)
+        self.layer4 = self._make_layer(BasicBlock, width * 8, 2, stride=2)
+        self.fc = nn.Linear(width * 8, 1000)
+        for m in self.modules():  # ResNet's own initialisation, for the rebuilt layers
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, nn.BatchNorm2d):
+                nn.init.ones_(m.weight)
+                nn.init.zeros_(m.bias)
+
+
+def _make_backbone(name: str) -> ResNet:
+    if name == "resnet34":
+        return resnet34(weights=None)
+    if name == "resnet18":
+        return resnet18(weights=None)
+    return NarrowResNet()
+
+
+class PoseNetwork(nn.Module):
+    """forward(observed (B, 3, h, w), rendered (B, C, h, w)) -> (B,) logits or (B, 9)."""
+
+    def __init__(self, head: str, backbone: str = "resnet34", render_channels: int = 3) -> None:
+        super().__init__()
+        if head not in HEAD_OUTPUTS:
+            raise ValueError(f"head: expected one of {sorted(HEAD_OUTPUTS)}, got {head!r}")
+        if backbone not in BACKBONES:
+            raise ValueError(f"backbone: expected one of {list(BACKBONES)}, got {backbone!r}")
+        if not isinstance(render_channels, int) or isinstance(render_channels, bool) or render_channels < 1:
+            raise ValueError(f"render_channels: expected a positive integer, got {render_channels!r}")
+        self.head_kind, self.backbone_name, self.render_channels = head, backbone, render_channels
+
+        net = _make_backbone(backbone)
+        old = net.conv1
+        net.conv1 = nn.Conv2d(3 + render_channels, old.out_channels, kernel_size=old.kernel_size,
+                              stride=old.stride, padding=old.padding, bias=False)
+        nn.init.kaiming_normal_(net.conv1.weight, mode="fan_out", nonlinearity="relu")
+        n_features = net.fc.in_features
+        net.fc = nn.Identity()  # the backbone ends with global average pooling + flatten
+        self.backbone = net
+        self.head = nn.Linear(n_features, HEAD_OUTPUTS[head])
+        if head == "refiner":
+            # Zero update at start: an untrained refiner returns its input pose unchanged.
+            nn.init.zeros_(self.head.weight)
+            nn.init.zeros_(self.head.bias)
+
+    @property
+    def config(self) -> dict:
+        """Constructor arguments; ``PoseNetwork(**config)`` rebuilds the architecture."""
+        return {"head": self.head_kind, "backbone": self.backbone_name,
+                "render_channels": self.render_channels}
+
+    @classmethod
+    def from_config(cls, config: dict) -> "PoseNetwork":
+        unknown = sorted(set(config) - {"head", "backbone", "render_channels"})
+        if unknown:
+            raise ValueError(f"network config: unknown key {unknown[0]!r}")
+        return cls(**config)
+
+    def forward(self, observed: torch.Tensor, rendered: torch.Tensor) -> torch.Tensor:
+        if observed.ndim != 4 or observed.shape[1] != 3:
+            raise ValueError(f"observed: expected (B, 3, h, w), got {tuple(observed.shape)}")
+        if rendered.ndim != 4 or rendered.shape[1] != self.render_channels:
+            raise ValueError(f"rendered: expected (B, {self.render_channels}, h, w), got {tuple(rendered.shape)}")
+        if observed.shape[0] != rendered.shape[0] or observed.shape[2:] != rendered.shape[2:]:
+            raise ValueError(f"observed {tuple(observed.shape)} and rendered {tuple(rendered.shape)}: "
+                             "expected the same batch size and crop size")
+        out = self.head(self.backbone(torch.cat([observed, rendered], dim=1)))
+        return out[:, 0] if self.head_kind == "coarse" else out

@@ -1,0 +1,326 @@
+"""Pose-stage geometry: hypotheses, initial poses, crop cameras and crops, the refiner
+update, 6D rotations and the point-matching loss. No Blender; renders are independent
+trimesh ray casts (tests/conftest.py ``raycast``)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from conftest import iou, raycast
+from nerfpose.assets.meshio import models_info_entry
+from nerfpose.assets.procedural import make_procedural
+from nerfpose.eval.symmetries import continuous_step_count
+from nerfpose.pose.crops import crop_cameras, crop_images, crop_windows, project_boxes
+from nerfpose.pose.hypotheses import coarse_rotations, cube_viewpoints, initial_poses
+from nerfpose.pose.losses import pad_symmetries, refiner_loss, symmetry_stack
+from nerfpose.pose.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
+from nerfpose.pose.update import apply_refiner_update
+
+
+def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Uniform random rotations (QR of Gaussian matrices, sign-fixed, det +1)."""
+    q, r = np.linalg.qr(rng.normal(size=(n, 3, 3)))
+    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
+    q[np.linalg.det(q) < 0, :, 0] *= -1
+    return q
+
+
+def pose(R: np.ndarray, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def random_K(rng: np.random.Generator) -> tuple[np.ndarray, int, int]:
+    w, h = int(rng.integers(320, 1280)), int(rng.integers(240, 960))
+    f = rng.uniform(0.6, 1.6) * w
+    K = np.array([[f, 0, w / 2 + rng.uniform(-20, 20)], [0, f * rng.uniform(0.98, 1.02), h / 2 + rng.uniform(-20, 20)],
+                  [0, 0, 1.0]])
+    return K, w, h
+
+
+def rotz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# ---------------------------------------------------------------- hypotheses
+
+def test_coarse_rotations_are_104_distinct_rotations_looking_from_the_cube():
+    R = coarse_rotations()
+    assert R.shape == (104, 3, 3)
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    cos = np.clip((np.einsum("aij,bij->ab", R, R) - 1) / 2, -1, 1)
+    ang = np.degrees(np.arccos(cos))
+    np.fill_diagonal(ang, np.inf)
+    assert ang.min() > 1.0
+    # each camera looks at the object origin from one of the 26 cube directions, 4 times
+    cam_centre_dirs = -np.einsum("nji,nj->ni", R, np.tile([0, 0, 1.0], (104, 1)))  # d = -R^T z_cam
+    views = cube_viewpoints()
+    assert len(views) == 26 and len({tuple(np.round(v, 6)) for v in views}) == 26
+    match = np.abs(cam_centre_dirs[:, None, :] - views[None]).max(-1) < 1e-9
+    assert np.all(match.sum(1) == 1) and np.all(match.sum(0) == 4)
+
+
+@pytest.mark.parametrize("name", ["bottle", "bracket", "hex_nut"])
+def test_initial_pose_with_true_rotation_reproduces_the_box_all_over_the_sphere(name):
+    rng = np.random.default_rng(12)
+    P = np.asarray(make_procedural(name).mesh.vertices)
+    diam = np.linalg.norm(P.max(0) - P.min(0))
+    for R in random_rotations(rng, 60):
+        K, w, h = random_K(rng)
+        z = rng.uniform(2.0, 12.0) * diam
+        t = [rng.uniform(-0.3, 0.3) * z, rng.uniform(-0.25, 0.25) * z, z]
+        box = project_boxes(K, pose(R, t)[None], P)[0]
+        T0 = initial_poses(R[None], K, box, P)
+        got = project_boxes(K, T0, P)[0]
+        size = max(box[2] - box[0], box[3] - box[1])
+        assert np.abs(got - box).max() <= 0.02 * size, (got, box)
+        assert np.allclose(T0[0, :3, :3], R)
+
+
+def test_initial_poses_fit_any_box_for_all_104_hypotheses():
+    rng = np.random.default_rng(3)
+    P = np.asarray(make_procedural("wine_glass").mesh.vertices)
+    R = coarse_rotations()
+    for _ in range(10):
+        K, w, h = random_K(rng)
+        bw, bh = rng.uniform(20, 300), rng.uniform(20, 300)
+        x0, y0 = rng.uniform(0, w - bw), rng.uniform(0, h - bh)
+        box = np.array([x0, y0, x0 + bw, y0 + bh])
+        T = initial_poses(R, K, box, P)
+        assert T.shape == (104, 4, 4) and np.all(T[:, 3] == [0, 0, 0, 1])
+        got = project_boxes(K, T, P)
+        # the box aspect ratio belongs to the rotation; centre and size are fitted
+        centre_err = np.abs(0.5 * (got[:, :2] + got[:, 2:]) - 0.5 * (box[:2] + box[2:])).max()
+        gsize = np.sqrt(np.prod(got[:, 2:] - got[:, :2], axis=1))
+        assert centre_err <= 0.02 * math.sqrt(bw * bh)
+        assert np.abs(gsize / math.sqrt(bw * bh) - 1).max() <= 0.02
+
+
+def test_initial_poses_bad_box_names_the_field():
+    with pytest.raises(ValueError, match="box"):
+        initial_poses(coarse_rotations(), np.eye(3), [10, 10, 5, 20], np.ones((4, 3)))
+
+
+# ---------------------------------------------------------------- crops
+
+def test_crop_camera_maps_the_box_onto_the_crop_exactly():
+    rng = np.random.default_rng(5)
+    width, height, scale = 64, 48, 1.4
+    for _ in range(50):
+        K, w, h = random_K(rng)
+        bw, bh = rng.uniform(5, 400), rng.uniform(5, 400)
+        x0, y0 = rng.uniform(-50, w), rng.uniform(-50, h)
+        box = np.array([x0, y0, x0 + bw, y0 + bh])
+        Kc = crop_cameras(K, box[None], width, height, scale)[0]
+        # a camera-frame point on the ray through each box corner, projected by K'
+        corners = np.array([[x0, y0, 1], [x0 + bw, y0 + bh, 1], [x0, y0 + bh, 1]])
+        rays = corners @ np.linalg.inv(K).T * rng.uniform(0.2, 3.0)
+        uv = rays @ Kc.T
+        uv = uv[:, :2] / uv[:, 2:]
+        s = min(width / (bw * scale), height / (bh * scale))  # box grown to the aspect, times scale
+        expect = np.array([[width / 2 - s * bw / 2, height / 2 - s * bh / 2],
+                           [width / 2 + s * bw / 2, height / 2 + s * bh / 2],
+                           [width / 2 - s * bw / 2, height / 2 + s * bh / 2]])
+        assert np.allclose(uv, expect, atol=1e-9)
+        assert math.isclose(Kc[0, 0] / Kc[1, 1], K[0, 0] / K[1, 1], rel_tol=1e-12)  # square pixels kept
+        # the binding side fills width/scale or height/scale exactly
+        assert math.isclose(max(s * bw / (width / scale), s * bh / (height / scale)), 1.0, rel_tol=1e-12)
+
+
+def test_crop_images_equals_the_analytic_resampling_of_a_linear_image():
+    H, W = 60, 80
+    ys, xs = np.meshgrid(np.arange(H) + 0.5, np.arange(W) + 0.5, indexing="ij")
+    coef = np.array([[0.1, 0.007, -0.003], [0.9, -0.005, 0.002], [0.3, 0.001, 0.009]])
+
+    def f(u, v):  # channel-wise linear function of the continuous pixel coordinates
+        return np.stack([a + b * u + c * v for a, b, c in coef])
+
+    K = np.array([[70.0, 0, 41.0], [0, 70.0, 29.5], [0, 0, 1]])
+    boxes = np.array([[20.3, 15.2, 50.1, 40.7],   # shrinks the window (~1.3 px per crop px)
+                      [30.0, 22.0, 37.0, 27.5],   # magnifies it (~6 crop px per image px)
+                      [10.25, 20.5, 66.0, 39.0]])
+    width, height = 48, 36
+    Kc = crop_cameras(K, boxes, width, height, scale=1.2)
+    win = crop_windows(boxes, width, height, scale=1.2)
+    assert np.all(win[:, :2] >= 0.5) and np.all(win[:, 2] <= W - 0.5) and np.all(win[:, 3] <= H - 0.5)
+    image = torch.tensor(np.stack([f(xs, ys)] * 3), dtype=torch.float32)
+    for ratio in (1, 0):  # a single sample, and adaptive averaging
+        crops = crop_images(image, np.stack([K] * 3), Kc, width, height, sampling_ratio=ratio).double().numpy()
+        assert crops.shape == (3, 3, height, width)
+        for b in range(3):
+            i, j = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+            # crop pixel centre -> original image point, through the crop camera
+            uv = np.stack([i, j, np.ones_like(i)], -1) @ np.linalg.inv(Kc[b] @ np.linalg.inv(K)).T
+            assert np.abs(crops[b] - f(uv[..., 0], uv[..., 1])).max() < 1e-4
+
+
+def test_crop_images_rejects_a_non_crop_camera():
+    K = np.array([[70.0, 0, 41.0], [0, 70.0, 29.5], [0, 0, 1]])
+    Kc = K.copy()
+    Kc[0, 1] = 3.0
+    with pytest.raises(ValueError, match="K_crop"):
+        crop_images(torch.zeros(1, 3, 10, 10), K[None], Kc[None], 8, 6)
+
+
+def _silhouette_and_depth(mesh, K, T_cam_obj, w, h):
+    return raycast(mesh, K, np.linalg.inv(T_cam_obj), w, h)
+
+
+def test_render_at_crop_camera_matches_the_window_of_a_4x_render():
+    asset = make_procedural("bracket")
+    mesh = asset.mesh
+    R = random_rotations(np.random.default_rng(7), 1)[0]
+    T = pose(R, [0.01, -0.005, 0.3])
+    w, h = 64, 48
+    K = np.array([[160.0, 0, 32.0], [0, 160.0, 24.0], [0, 0, 1]])
+    K4 = np.diag([4.0, 4.0, 1.0]) @ K
+    hit4, depth4 = _silhouette_and_depth(mesh, K4, T, 4 * w, 4 * h)
+    cw, ch = 64, 48
+    box = project_boxes(K, T[None], mesh.vertices)[0]
+
+    # (a) a general crop (about 1.6 crop pixels per image pixel): compare every crop pixel
+    # with the 4x pixel under its centre
+    Kc = crop_cameras(K, box[None], cw, ch)[0]
+    hit_c, depth_c = _silhouette_and_depth(mesh, Kc, T, cw, ch)
+    i, j = np.meshgrid(np.arange(cw) + 0.5, np.arange(ch) + 0.5)
+    uv = np.stack([i, j, np.ones_like(i)], -1) @ np.linalg.inv(Kc @ np.linalg.inv(K4)).T
+    col, row = np.floor(uv[..., 0]).astype(int), np.floor(uv[..., 1]).astype(int)
+    assert col.min() >= 0 and row.min() >= 0 and col.max() < 4 * w and row.max() < 4 * h
+    hit_w, depth_w = hit4[row, col], depth4[row, col]
+    assert hit_c.sum() > 200 and (~hit_c).sum() > 200
+    assert iou(hit_c, hit_w) >= 0.95
+    both = hit_c & hit_w
+    assert np.median(np.abs(depth_c[both] - depth_w[both])) < 1e-3
+
+    # (b) a crop whose pixels are exactly the 4x render's pixels (window on the 4x grid):
+    # the same rays, so the same silhouette and depth
+    # centred on the object's pixels (the L's box centre can be empty), on the 4x grid
+    rows, cols = np.nonzero(hit4)
+    centre = np.round([cols.mean(), rows.mean()]) / 4  # K pixels
+    exact_box = np.concatenate([centre - [cw / 8, ch / 8], centre + [cw / 8, ch / 8]])
+    Kx = crop_cameras(K, exact_box[None], cw, ch, scale=1.0)[0]
+    assert np.allclose(Kx[[0, 1], [0, 1]], K4[[0, 1], [0, 1]])
+    hit_x, depth_x = _silhouette_and_depth(mesh, Kx, T, cw, ch)
+    c0, r0 = int(round(4 * exact_box[0])), int(round(4 * exact_box[1]))
+    assert hit_x.sum() > 200 and (~hit_x).sum() > 200
+    assert iou(hit_x, hit4[r0:r0 + ch, c0:c0 + cw]) >= 0.995
+    m = hit_x & hit4[r0:r0 + ch, c0:c0 + cw]
+    assert np.abs(depth_x[m] - depth4[r0:r0 + ch, c0:c0 + cw][m]).max() < 1e-6
+
+
+# ---------------------------------------------------------------- rotations and update
+
+def test_6d_round_trip_and_gram_schmidt():
+    rng = np.random.default_rng(1)
+    R = torch.tensor(random_rotations(rng, 100))
+    x = matrix_to_rotation_6d(R)
+    assert x.shape == (100, 6)
+    assert torch.allclose(rotation_6d_to_matrix(x), R, atol=1e-12)
+    # any (non-degenerate) 6D vector gives a rotation whose first column is along a1
+    y = torch.tensor(rng.normal(size=(7, 5, 6)))
+    Ry = rotation_6d_to_matrix(y)
+    assert Ry.shape == (7, 5, 3, 3)
+    assert torch.allclose(Ry @ Ry.transpose(-1, -2), torch.eye(3, dtype=y.dtype).expand(7, 5, 3, 3), atol=1e-12)
+    assert torch.allclose(torch.linalg.det(Ry), torch.ones(7, 5, dtype=y.dtype))
+    assert torch.allclose(Ry[..., :, 0], torch.nn.functional.normalize(y[..., :3], dim=-1))
+
+
+def _random_poses_and_crop_K(rng, B):
+    T = np.stack([pose(R, [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.3, 1.5)])
+                  for R in random_rotations(rng, B)])
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    boxes = project_boxes(K, T, np.random.default_rng(0).uniform(-0.05, 0.05, (50, 3)))
+    return torch.tensor(T), torch.tensor(crop_cameras(K, boxes, 64, 48))
+
+
+def test_zero_refiner_output_leaves_the_pose_unchanged():
+    T, Kc = _random_poses_and_crop_K(np.random.default_rng(2), 16)
+    out = torch.zeros(16, 9, dtype=torch.float64)
+    assert torch.abs(apply_refiner_update(T, Kc, out) - T).max() < 1e-9
+
+
+def test_refiner_update_moves_origin_by_crop_pixels_and_scales_depth():
+    rng = np.random.default_rng(4)
+    T, Kc = _random_poses_and_crop_K(rng, 8)
+    out = torch.zeros(8, 9, dtype=torch.float64)
+    out[:, 6:8] = torch.tensor(rng.uniform(-5, 5, (8, 2)))
+    out[:, 8] = torch.tensor(rng.uniform(-0.2, 0.2, 8))
+    out[:, :6] = torch.tensor(rng.normal(scale=0.3, size=(8, 6)))
+    T2 = apply_refiner_update(T, Kc, out)
+
+    def origin_px(T):
+        p = torch.einsum("bij,bj->bi", Kc, T[:, :3, 3])
+        return p[:, :2] / p[:, 2:]
+
+    assert torch.allclose(origin_px(T2) - origin_px(T), out[:, 6:8], atol=1e-9)
+    assert torch.allclose(T2[:, 2, 3], T[:, 2, 3] * torch.exp(out[:, 8]))
+    dR = rotation_6d_to_matrix(out[:, :6] + torch.tensor([1.0, 0, 0, 0, 1, 0], dtype=torch.float64))
+    assert torch.allclose(T2[:, :3, :3], dR @ T[:, :3, :3])
+    # differentiable in the network output
+    o = out.clone().requires_grad_(True)
+    apply_refiner_update(T, Kc, o).sum().backward()
+    assert o.grad is not None and torch.all(torch.isfinite(o.grad)) and o.grad.abs().sum() > 0
+
+
+# ---------------------------------------------------------------- losses
+
+def test_point_matching_loss_zero_at_truth_and_for_a_cylinder_turned_about_its_axis():
+    rng = np.random.default_rng(6)
+    asset = make_procedural("rod")  # a cylinder, continuous symmetry about z
+    info = models_info_entry(asset)
+    syms = symmetry_stack(info)
+    n_steps = continuous_step_count(info["diameter"])
+    # every discrete symmetry (identity and the rod's end-for-end flip) x every axis turn
+    assert len(syms) == n_steps * (1 + len(info.get("symmetries_discrete", [])))
+    assert np.allclose(syms[0], np.eye(4))
+    P = torch.tensor(np.asarray(asset.mesh.vertices))
+    B = 6
+    T_gt, Kc = _random_poses_and_crop_K(rng, B)
+    points = P.expand(B, -1, -1)
+    S = torch.tensor(syms).expand(B, -1, -1, -1)
+    zero = torch.zeros(B, 9, dtype=torch.float64)
+    assert refiner_loss(T_gt, Kc, zero, T_gt, points, S).item() == pytest.approx(0.0, abs=1e-12)
+
+    # the input pose turned about the object's own axis by whole discretisation steps
+    k = rng.integers(1, n_steps, B)
+    turn = torch.tensor(np.stack([pose(rotz(2 * math.pi * ki / n_steps), [0, 0, 0]) for ki in k]))
+    T_in = T_gt @ turn
+    assert refiner_loss(T_in, Kc, zero, T_gt, points, S).item() == pytest.approx(0.0, abs=1e-12)
+    # ... and by any angle: at most the discretisation's residual (< 1 % of the diameter)
+    turn_any = torch.tensor(np.stack([pose(rotz(a), [0, 0, 0]) for a in rng.uniform(0, 6.3, B)]))
+    assert refiner_loss(T_gt @ turn_any, Kc, zero, T_gt, points, S).item() < 0.01 * info["diameter"] / 1000
+    # without the symmetries that turn costs; and a turn about x costs even with them
+    assert refiner_loss(T_in, Kc, zero, T_gt, points, None).item() > 1e-4
+    tilt = torch.tensor(np.stack([pose(rotz(0.3)[[2, 0, 1]][:, [2, 0, 1]], [0, 0, 0])] * B))  # about x
+    assert refiner_loss(T_gt @ tilt, Kc, zero, T_gt, points, S).item() > 1e-4
+    # the wrong translation costs too: each part is scored separately
+    out = zero.clone()
+    out[:, 6] = 2.0
+    assert refiner_loss(T_gt, Kc, out, T_gt, points, S).item() > 1e-5
+    out = zero.clone()
+    out[:, 8] = 0.05
+    assert refiner_loss(T_gt, Kc, out, T_gt, points, S).item() > 1e-5
+
+
+def test_point_matching_loss_per_object_symmetry_lists_and_gradient():
+    rng = np.random.default_rng(8)
+    nut = make_procedural("hex_nut")
+    bracket = make_procedural("bracket")
+    syms = [symmetry_stack(models_info_entry(a)) for a in (nut, bracket)]
+    assert pad_symmetries(syms).shape[1] == max(len(s) for s in syms)
+    T_gt, Kc = _random_poses_and_crop_K(rng, 2)
+    points = torch.tensor(np.stack([trimesh.sample.sample_surface(a.mesh, 200, seed=0)[0] for a in (nut, bracket)]))
+    out = torch.tensor(rng.normal(scale=0.05, size=(2, 9)), requires_grad=True)
+    loss = refiner_loss(T_gt, Kc, out, T_gt, points, syms)
+    assert loss.item() > 0
+    loss.backward()
+    assert out.grad.abs().sum() > 0
