@@ -10,9 +10,12 @@ and field):
   [x, y, w, h], score}`` (``im_id`` / ``obj_id`` accepted as aliases);
 * initial poses (``--init-poses``): a BOP19 results CSV from any method; each row is refined.
 
-Boxes: a BOP/COCO ``[x, y, w, h]`` in integer pixels covers ``x .. x + w`` in our continuous
-pixel coordinates (pixel centres at i + 0.5), so it becomes xyxy ``[x, y, x + w, y + h]``
-without any half-pixel shift. K is converted from BOP's integer-centre convention here.
+Boxes are xyxy in our continuous pixel coordinates (pixel i covers [i, i + 1), centre i + 0.5).
+A detections JSON's ``[x, y, w, h]`` is COCO's continuous box (what detectors write), so it
+becomes ``[x, y, x + w, y + h]``. A ground-truth ``bbox_visib`` is the BOP toolkit's box of
+*pixel indices* (``w = x_max - x_min``, so a one-pixel-wide mask has w = 0): it covers pixels
+x .. x + w inclusive, i.e. ``[x, y, x + w + 1, y + h + 1]``. K is converted from BOP's
+integer-centre convention here.
 """
 
 from __future__ import annotations
@@ -78,10 +81,16 @@ class EstimationInputs:
         return dict(sorted(out.items()))
 
 
-def bop_box_to_xyxy(bbox) -> np.ndarray:
-    """BOP/COCO ``[x, y, w, h]`` (integer pixels) → xyxy in continuous pixel coordinates."""
+def coco_box_to_xyxy(bbox) -> np.ndarray:
+    """COCO/BOP-detections ``[x, y, w, h]`` (continuous) → xyxy in continuous pixel coordinates."""
     x, y, w, h = (float(v) for v in bbox)
     return np.array([x, y, x + w, y + h], dtype=np.float64)
+
+
+def gt_box_to_xyxy(bbox) -> np.ndarray:
+    """A BOP toolkit ``bbox_visib`` (pixel indices, ``w = x_max - x_min``) → the xyxy its pixels cover."""
+    x, y, w, h = (float(v) for v in bbox)
+    return np.array([x, y, x + w + 1.0, y + h + 1.0], dtype=np.float64)
 
 
 def load_split_images(root: str | Path, split: str) -> dict[tuple[int, int], ImageRecord]:
@@ -95,7 +104,7 @@ def load_split_images(root: str | Path, split: str) -> dict[tuple[int, int], Ima
         scene = ds.scenes[ref.scene_id]
         gts = scene.gt.get(ref.im_id, [])
         info = scene.gt_info.get(ref.im_id, [])
-        objs = tuple(GTObject(g.obj_id, g.T_cam_obj, bop_box_to_xyxy(info[k]["bbox_visib"]),
+        objs = tuple(GTObject(g.obj_id, g.T_cam_obj, gt_box_to_xyxy(info[k]["bbox_visib"]),
                               float(info[k].get("visib_fract", 0.0))) for k, g in enumerate(gts))
         K = from_integer_centre_K(scene.camera[ref.im_id].K)
         images[(ref.scene_id, ref.im_id)] = ImageRecord(ref.scene_id, ref.im_id, ds.index.root / ref.rgb, K, objs)
@@ -117,7 +126,7 @@ def gt_targets(images: dict[tuple[int, int], ImageRecord]) -> list[Target]:
     out = []
     for (sid, iid), rec in sorted(images.items()):
         for g in rec.gt:
-            if g.visib_fract > 0 and g.box_visib[2] > g.box_visib[0] and g.box_visib[3] > g.box_visib[1]:
+            if g.visib_fract > 0 and g.box_visib[0] >= 0:  # visible: BOP writes [-1]*4 only when not
                 out.append(Target(sid, iid, g.obj_id, 1.0, box=g.box_visib.copy()))
     return out
 
@@ -167,7 +176,7 @@ def read_detections(path: str | Path, images: dict[tuple[int, int], ImageRecord]
         if not np.isfinite(score):
             raise PoseInputError(f"{where}: score must be finite, got {score}")
         _check_known(where, sid, iid, oid, images, object_ids, split)
-        out.append(Target(sid, iid, oid, score, box=bop_box_to_xyxy(bbox)))
+        out.append(Target(sid, iid, oid, score, box=coco_box_to_xyxy(bbox)))
     return out
 
 

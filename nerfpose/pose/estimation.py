@@ -355,3 +355,54 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     return {"out": str(out_csv), "n_estimates": len(results), "n_images": len(image_time),
             "mean_per_object": mean, "device": str(dev), "renderer": renderer_kind,
             "refiner_step": ck_refiner.step, "coarse_step": ck_coarse.step if ck_coarse else None}
+
+
+# -- the `nerfpose pose estimate` verb (registered by nerfpose/pose/cli.py) ---------------------
+
+
+def add_estimate_parser(subparsers) -> None:
+    """Register ``estimate`` on the ``pose`` verb's sub-parsers."""
+    p = subparsers.add_parser(
+        "estimate", help="estimate object poses in a split's images (coarse + refiner), write a BOP19 CSV",
+        description="Render-and-compare pose estimation: per object box, 104 coarse hypotheses scored by the "
+                    "coarse network, the best refined --iterations times; or, with --init-poses, the given poses "
+                    "refined. Writes a BOP19 results CSV that `nerfpose eval` scores.")
+    p.add_argument("--dataset", required=True, metavar="OUT", help="dataset root (dataset.json, models/, <split>/)")
+    p.add_argument("--split", default="test", help="split folder of the images (default test)")
+    p.add_argument("--renderer", required=True, choices=("mesh", "nerf"), help="what renders the hypotheses")
+    p.add_argument("--coarse", default=None, metavar="CKPT", help="coarse run folder or checkpoint.pt")
+    p.add_argument("--refiner", required=True, metavar="CKPT", help="refiner run folder or checkpoint.pt")
+    p.add_argument("--iterations", type=int, default=3, help="refiner iterations (default 3)")
+    p.add_argument("--detections", default="gt", metavar="gt|FILE",
+                   help="'gt' (bbox_visib of annotated objects with visib_fract > 0) or a BOP/COCO detections JSON")
+    p.add_argument("--init-poses", default=None, metavar="CSV",
+                   help="BOP19 results CSV of initial poses: skip the coarse stage and refine these")
+    p.add_argument("--out", required=True, metavar="results.csv", help="the BOP19 results CSV to write")
+    p.add_argument("--viz", default=None, metavar="DIR", help="write one PNG per image (estimate | ground truth)")
+    p.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default OUT/nerf)")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda[:N] (default auto)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run_estimate_cli)
+
+
+def run_estimate_cli(args) -> int:
+    """``nerfpose pose estimate``: 0 on success, 2 with one line naming the bad input."""
+    import sys
+
+    if args.iterations < 0:
+        print(f"nerfpose pose estimate: error: --iterations {args.iterations}: expected >= 0", file=sys.stderr)
+        return 2
+    try:
+        s = estimate_dataset(args.dataset, args.split, args.renderer, args.coarse, args.refiner, args.out,
+                             iterations=args.iterations, detections=args.detections, init_poses=args.init_poses,
+                             viz_dir=args.viz, nerf_root=args.nerf_root, device=args.device,
+                             progress=not args.quiet)
+    except PoseInputError as exc:
+        print(f"nerfpose pose estimate: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    m = s["mean_per_object"]
+    if not args.quiet:
+        print(f"{s['out']}: {s['n_estimates']} estimates in {s['n_images']} images ({s['renderer']} renderer, "
+              f"{s['device']}); per object {m['total_s']:.3f} s (render {m['render_s']:.3f} s, "
+              f"{1e3 * m['render_per_hypothesis_s']:.2f} ms per hypothesis; networks {m['network_s']:.3f} s)")
+    return 0
