@@ -17,7 +17,7 @@ from nerfpose.assets.procedural import make_procedural
 from nerfpose.eval.symmetries import continuous_step_count
 from nerfpose.pose.crops import crop_cameras, crop_images, crop_windows, project_boxes
 from nerfpose.pose.hypotheses import coarse_rotations, cube_viewpoints, initial_poses
-from nerfpose.pose.losses import pad_symmetries, refiner_loss, symmetry_stack
+from nerfpose.pose.losses import pad_symmetries, refiner_loss, symmetric_point_distance, symmetry_stack
 from nerfpose.pose.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from nerfpose.pose.update import apply_refiner_update
 
@@ -324,3 +324,23 @@ def test_point_matching_loss_per_object_symmetry_lists_and_gradient():
     assert loss.item() > 0
     loss.backward()
     assert out.grad.abs().sum() > 0
+
+
+def test_symmetry_search_in_chunks_equals_the_full_minimum():
+    rng = np.random.default_rng(9)
+    asset = make_procedural("hex_nut")
+    syms = torch.tensor(symmetry_stack(models_info_entry(asset)))
+    B = 4
+    T_gt, _ = _random_poses_and_crop_K(rng, B)
+    R_pred = torch.tensor(random_rotations(rng, B))
+    t_pred = T_gt[:, :3, 3] + torch.tensor(rng.normal(scale=0.01, size=(B, 3)))
+    points = torch.tensor(trimesh.sample.sample_surface(asset.mesh, 100, seed=1)[0]).expand(B, -1, -1)
+    S = syms.expand(B, -1, -1, -1)
+    # brute force: every equivalent truth at once
+    T_sym = T_gt[:, None] @ S
+    gt = torch.einsum("bsij,bnj->bsni", T_sym[..., :3, :3], points) + T_sym[..., None, :3, 3]
+    pred = torch.einsum("bij,bnj->bni", R_pred, points) + t_pred[:, None]
+    brute = (gt - pred[:, None]).abs().mean(dim=(-1, -2)).min(dim=1).values
+    for chunk in (1, 7 * B * 100 * 3, 1 << 23):
+        got = symmetric_point_distance(R_pred, t_pred, T_gt, points, S, chunk_elements=chunk)
+        assert torch.allclose(got, brute, rtol=0, atol=1e-15)

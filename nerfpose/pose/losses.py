@@ -9,8 +9,9 @@ ground truth for the other two, so each is scored on its own:
   true depth;
 * depth: (R_gt, [x_gt, y_gt, z']).
 
-Each part's score is the mean over model points of the L1 distance (|dx| + |dy| + |dz|,
-metres) between the points under that pose and under the ground truth, minimised over the
+Each part's score is the mean absolute coordinate difference (|dx|, |dy|, |dz| averaged
+over model points and the 3 axes, metres; MegaPose's L1) between the points under that pose
+and under the ground truth, minimised over the
 object's symmetries (the ground truth ``T_gt @ S`` for every symmetry transform ``S``), so a
 symmetric object posed by any of its equivalent poses costs nothing.
 
@@ -65,19 +66,41 @@ def _as_sym_tensor(syms, B: int, like: torch.Tensor) -> torch.Tensor:
     return syms
 
 
+def _transform(R: torch.Tensor, t: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Points (B, N, 3) under (R (..., 3, 3), t (..., 3)) with any batch dims between B and N."""
+    return torch.einsum("b...ij,bnj->b...ni", R, points) + t[..., None, :]
+
+
 def symmetric_point_distance(R_pred: torch.Tensor, t_pred: torch.Tensor, T_gt: torch.Tensor,
-                             points: torch.Tensor, syms) -> torch.Tensor:
-    """(B,) min over symmetries of the mean L1 distance of model points (B, N, 3)
-    under (R_pred (B,3,3), t_pred (B,3)) and under ``T_gt @ S``."""
+                             points: torch.Tensor, syms, chunk_elements: int = 1 << 23) -> torch.Tensor:
+    """(B,) min over symmetries of the mean absolute coordinate difference of model points (B, N, 3)
+    under (R_pred (B,3,3), t_pred (B,3)) and under ``T_gt @ S``.
+
+    The minimum's gradient is the gradient at its argmin, so the best symmetry is searched
+    without gradients, ``chunk_elements`` point coordinates at a time (a cylinder has
+    hundreds of symmetries: all of them at once would not fit in memory), and only the
+    chosen one is evaluated with gradients.
+    """
     B = T_gt.shape[0]
     if points.ndim != 3 or points.shape[0] != B or points.shape[2] != 3:
         raise ValueError(f"points: expected ({B}, N, 3), got {tuple(points.shape)}")
     S = _as_sym_tensor(syms, B, T_gt)
-    T_sym = T_gt[:, None] @ S  # (B, S, 4, 4) the equivalent ground truths
-    gt = torch.einsum("bsij,bnj->bsni", T_sym[:, :, :3, :3], points) + T_sym[:, :, None, :3, 3]
-    pred = torch.einsum("bij,bnj->bni", R_pred, points) + t_pred[:, None, :]
-    dist = (gt - pred[:, None]).abs().sum(-1).mean(-1)  # (B, S)
-    return dist.min(dim=1).values
+    pred = _transform(R_pred, t_pred, points)  # (B, N, 3)
+    n_sym = S.shape[1]
+    if n_sym == 1:
+        best = torch.zeros(B, dtype=torch.long, device=T_gt.device)
+    else:
+        step = max(1, chunk_elements // max(1, B * points.shape[1] * 3))
+        with torch.no_grad():
+            dists = []
+            for s0 in range(0, n_sym, step):
+                T_sym = T_gt[:, None] @ S[:, s0:s0 + step]  # (B, s, 4, 4) equivalent truths
+                gt = _transform(T_sym[..., :3, :3], T_sym[..., :3, 3], points)  # (B, s, N, 3)
+                dists.append((gt - pred.detach()[:, None]).abs().mean(dim=(-1, -2)))
+            best = torch.cat(dists, dim=1).argmin(dim=1)
+    T_best = T_gt @ S[torch.arange(B, device=S.device), best]
+    gt = _transform(T_best[:, :3, :3], T_best[:, :3, 3], points)
+    return (gt - pred).abs().mean(dim=(-1, -2))
 
 
 def disentangled_point_matching(T_in: torch.Tensor, K_crop, out: torch.Tensor, T_gt: torch.Tensor,
