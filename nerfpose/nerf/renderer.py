@@ -11,6 +11,10 @@ mesh)::
 in metres (distance along the optical axis, as in the captures), 0 where alpha is below
 ``RenderConfig.depth_min_alpha``. With ``crop=True`` only the 1.1 crop box is integrated, so
 the object comes out alone.
+
+The batched form ``renderer.render_batch(K, T_cam_obj, width, height)`` takes ``K`` (3, 3) or
+(B, 3, 3) and ``T_cam_obj`` (B, 4, 4) and returns the same keys with a leading B; it renders
+every view's rays in one chunked pass (the pose stage's 104 hypotheses in one call).
 """
 
 from __future__ import annotations
@@ -66,6 +70,30 @@ def camera_rays(K: np.ndarray, T_obj_cam: np.ndarray, width: int, height: int,
     return o, d, 1.0 / norm
 
 
+def batch_cameras(K: np.ndarray, T_cam_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched renderer inputs -> (K (B, 3, 3), T_obj_cam (B, 4, 4)), float64.
+
+    K (3, 3) is shared by all B poses; T_cam_obj must be (B, 4, 4) with B >= 1.
+    """
+    T = np.asarray(T_cam_obj, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) == 0:
+        raise ValueError(f"T_cam_obj must be (B, 4, 4) with B >= 1, got shape {T.shape}")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape == (3, 3):
+        K = np.broadcast_to(K, (len(T), 3, 3))
+    elif K.shape != (len(T), 3, 3):
+        raise ValueError(f"K must be (3, 3) or ({len(T)}, 3, 3) for {len(T)} poses, got shape {K.shape}")
+    return K, np.stack([invert_pose(t) for t in T])
+
+
+def batch_camera_rays(K: np.ndarray, T_obj_cam: np.ndarray, width: int, height: int,
+                      offset: tuple[float, float] = (0.5, 0.5)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``camera_rays`` of B views (K (B, 3, 3), T_obj_cam (B, 4, 4)) concatenated view after
+    view: origins, directions (B*h*w, 3) and z_per_t (B*h*w,)."""
+    parts = [camera_rays(k, t, width, height, offset) for k, t in zip(K, T_obj_cam)]
+    return tuple(np.concatenate(p) for p in zip(*parts))
+
+
 class NerfRenderer:
     """Callable renderer of a :class:`NerfModel` (see the module docstring for the contract).
 
@@ -102,15 +130,21 @@ class NerfRenderer:
         return out
 
     def __call__(self, K: np.ndarray, T_cam_obj: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
-        K = np.asarray(K, dtype=np.float64)
-        T_obj_cam = invert_pose(np.asarray(T_cam_obj, dtype=np.float64))
-        n = width * height
-        rgb = np.zeros((n, 3))
-        alpha = np.zeros(n)
-        zsum = np.zeros(n)
+        T = np.asarray(T_cam_obj, dtype=np.float64)
+        return {k: v[0] for k, v in self.render_batch(K, T[None], width, height).items()}
+
+    def render_batch(self, K: np.ndarray, T_cam_obj: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
+        """B views in one chunked render: K (3, 3) or (B, 3, 3), T_cam_obj (B, 4, 4) ->
+        rgb (B, h, w, 3), alpha (B, h, w), depth (B, h, w); per view the same as a single call
+        (rays are independent, so batching changes nothing but the chunking)."""
+        K, T_obj_cam = batch_cameras(K, T_cam_obj)
+        B, n = len(K), width * height
+        rgb = np.zeros((B * n, 3))
+        alpha = np.zeros(B * n)
+        zsum = np.zeros(B * n)
         samples = 0
         for off in self.offsets:
-            o, d, z_per_t = camera_rays(K, T_obj_cam, width, height, (float(off[0]), float(off[1])))
+            o, d, z_per_t = batch_camera_rays(K, T_obj_cam, width, height, (float(off[0]), float(off[1])))
             out = self.render_rays(o, d)
             a = out["alpha"].double().cpu().numpy()
             rgb += out["rgb"].double().cpu().numpy()
@@ -121,9 +155,10 @@ class NerfRenderer:
         depth = np.where(alpha > 0, zsum / np.maximum(alpha, 1e-12), 0.0)
         alpha /= len(self.offsets)
         depth[alpha < self.model.cfg.render.depth_min_alpha] = 0.0
-        self.last_stats = {"samples": samples, "rays": n * len(self.offsets), "samples_per_ray": samples / max(1, n * len(self.offsets))}
+        rays = B * n * len(self.offsets)
+        self.last_stats = {"samples": samples, "rays": rays, "samples_per_ray": samples / max(1, rays)}
         return {
-            "rgb": np.clip(rgb, 0.0, 1.0).reshape(height, width, 3).astype(np.float32),
-            "alpha": np.clip(alpha, 0.0, 1.0).reshape(height, width).astype(np.float32),
-            "depth": depth.reshape(height, width).astype(np.float32),
+            "rgb": np.clip(rgb, 0.0, 1.0).reshape(B, height, width, 3).astype(np.float32),
+            "alpha": np.clip(alpha, 0.0, 1.0).reshape(B, height, width).astype(np.float32),
+            "depth": depth.reshape(B, height, width).astype(np.float32),
         }

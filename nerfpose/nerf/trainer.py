@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from ..data.nerf_rays import CaptureViews, NerfRayDataset
-from .checkpoint import load_checkpoint, resolve_device, save_checkpoint
+from .checkpoint import capture_fingerprint, load_checkpoint, resolve_device, save_checkpoint
 from .config import NerfConfig
 from .evaluate import EvalResult, evaluate_views
 from .model import NerfModel
@@ -69,7 +69,9 @@ class NerfTrainer:
         self.cfg = cfg
         self.device = resolve_device(device)
         self.views, self.test_views = train_views, test_views
-        self.meta = {"object_id": train_views.object_id, **(meta or {})}
+        # the capture's identity goes into every checkpoint (meta["capture_sha256"])
+        self.meta = {"object_id": train_views.object_id, "capture_sha256": capture_fingerprint(train_views.capture_root),
+                     **(meta or {})}
         self.model = NerfModel(cfg, model_box(cfg, train_views), train_views.crop_box, seed=cfg.train.seed).to(self.device)
         self.optimizer = NerfOptimizer(self.model.field, cfg.train.lr, cfg.train.lr_final_factor, cfg.train.weight_decay_mlp)
         self.generator = torch.Generator(device=self.device)
