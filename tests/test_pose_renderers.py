@@ -10,6 +10,7 @@ helper). NeRF work runs on one CPU thread (see test_nerf_train.py).
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import OpenEXR
@@ -27,7 +28,7 @@ from nerfpose.nerf.checkpoint import load_checkpoint, save_checkpoint
 from nerfpose.nerf.model import NerfModel
 from nerfpose.nerf.config import NerfConfig
 from nerfpose.pose.errors import PoseInputError
-from nerfpose.pose.renderers import MeshRenderer, load_renderers
+from nerfpose.pose.renderers import DEFAULT_ALBEDO, MeshRenderer, load_renderers
 
 MESH_IOU_MIN = 0.98
 MESH_DEPTH_REL = 0.01
@@ -125,6 +126,28 @@ def test_mesh_shading_and_planar_depth_of_a_facing_square():
         cos = 1.0 / np.sqrt(1.0 + x ** 2 + y ** 2)
         expected = np.asarray(albedo) * (ambient + (1 - ambient) * cos)[..., None]
         np.testing.assert_allclose(out["rgb"][on], expected[on], atol=1e-6)
+
+
+def test_mesh_albedo_is_the_drawn_colour_for_opaque_objects_only(smoke_build, tmp_path):
+    """Glass and metal render uniform grey (MegaPose's textureless look); an object whose index
+    entry has a diffuse material renders with its base colour, sRGB-encoded."""
+    root = tmp_path / "out"
+    shutil.copytree(smoke_build, root, ignore=shutil.ignore_patterns("train_pbr", "logs"))
+    data = json.loads((root / "dataset.json").read_text())
+    linear = [0.05, 0.2, 0.6]
+    data["objects"][1]["material"] = {"preset": "diffuse/matte_plastic", "base_color": linear}
+    (root / "dataset.json").write_text(json.dumps(data))
+    renderers = load_renderers(root, "mesh")
+    K, w, h, frames = capture_views(root, 2)
+    srgb = [1.055 * c ** (1 / 2.4) - 0.055 for c in linear]
+    for obj_id, albedo in ((1, DEFAULT_ALBEDO), (2, srgb)):
+        out = renderers[obj_id](K, frames[0][0], w, h)
+        on = out["alpha"] > 0
+        assert on.sum() > 20
+        rgb = out["rgb"][on]
+        # one shade per pixel times the albedo: channel ratios are the albedo's
+        np.testing.assert_allclose(rgb / rgb[:, 2:3], np.broadcast_to(np.divide(albedo, albedo[2]), rgb.shape), rtol=1e-5)
+        assert rgb[:, 2].max() <= albedo[2] + 1e-6
 
 
 def test_mesh_render_batch_equals_single_calls(smoke_build):

@@ -1,2 +1,2 @@
 """Render-and-compare pose estimation: renderers (NeRF, mesh), crops, hypotheses, networks,
-training and estimation. May import geometry, formats, assets, data, nerf and eval; never bpy."""
+training and estimation. May import geometry, formats, assets, spec (shader albedos), data, nerf and eval; never bpy."""

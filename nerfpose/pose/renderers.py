@@ -27,6 +27,7 @@ import trimesh.ray
 from ..assets.meshio import load_bop_model
 from ..data.index import DatasetError, DatasetIndex
 from ..nerf.renderer import batch_camera_rays, batch_cameras
+from ..spec.shaders import display_albedo
 from .errors import PoseInputError
 
 #: MegaPose-style textureless objects are uniform grey.
@@ -126,9 +127,9 @@ def _checked_model(index: DatasetIndex, obj_id: int) -> Path:
         raise PoseInputError(f"object {obj_id}: model {rel}: {exc}") from None
 
 
-def _mesh_renderer(obj_id: int, path: Path) -> MeshRenderer:
+def _mesh_renderer(obj_id: int, path: Path, material: dict | None) -> MeshRenderer:
     try:
-        return MeshRenderer(load_bop_model(path))
+        return MeshRenderer(load_bop_model(path), albedo=display_albedo(material))
     except ValueError as exc:
         raise PoseInputError(f"object {obj_id}: {exc}") from None
 
@@ -170,7 +171,9 @@ def load_renderers(dataset_root: str | Path, kind: str, obj_ids=None, nerf_root:
                    device: str = "auto") -> dict[int, object]:
     """``{object id: renderer}`` for the objects of a dataset (all of them when obj_ids is None).
 
-    kind "mesh": MeshRenderer of models/obj_<id:06d>.ply (mm -> m), checked against the index.
+    kind "mesh": MeshRenderer of models/obj_<id:06d>.ply (mm -> m), checked against the index,
+    drawn with the object's base colour when its material is opaque (``spec.shaders.display_albedo``:
+    the diffuse family), else MegaPose's uniform grey (glass, metal).
     kind "nerf": NerfRenderer of ``(nerf_root or dataset_root/nerf)/obj_<id:06d>/checkpoint.pt``
     on ``device``, whose recorded capture hashes must match the capture the index lists now.
     Every problem (unknown kind or object, missing or mismatched file) is a one-line
@@ -186,7 +189,7 @@ def load_renderers(dataset_root: str | Path, kind: str, obj_ids=None, nerf_root:
     # check every object's files first, then build: a bad one fails before the slow part
     if kind == "mesh":
         paths = {i: _checked_model(index, i) for i in ids}
-        return {i: _mesh_renderer(i, p) for i, p in paths.items()}
+        return {i: _mesh_renderer(i, p, index.object(i).get("material")) for i, p in paths.items()}
     from ..nerf.checkpoint import model_from_checkpoint
     from ..nerf.renderer import NerfRenderer
 
