@@ -353,7 +353,9 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     keys = ("render_s", "network_s", "total_s", "render_per_hypothesis_s")
     mean = {k: float(np.mean([r[3][k] for r in results])) if results else 0.0 for k in keys}
     return {"out": str(out_csv), "n_estimates": len(results), "n_images": len(image_time),
-            "mean_per_object": mean, "device": str(dev), "renderer": renderer_kind,
+            "mean_per_object": mean,
+            "per_estimate": [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, **tm}
+                             for t, _, _, tm in results], "device": str(dev), "renderer": renderer_kind,
             "refiner_step": ck_refiner.step, "coarse_step": ck_coarse.step if ck_coarse else None}
 
 

@@ -1,0 +1,268 @@
+"""Pose estimation on a built dataset: refiner convergence, BOP scores, speed, training cost.
+
+Per renderer (``mesh``, ``nerf``) and per material family (from ``dataset.json``'s objects'
+shaders: glass, metal, ...):
+
+(a) the refiner alone, from ground truth perturbed as in training (MegaPose's noise: 15 deg
+    std per Euler axis, 1 cm std in x and y, 5 % std depth ratio): median rotation error
+    (degrees, minimum over the object's symmetries) and translation error (cm) after 0, 1, 2
+    and 3 iterations;
+(b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3) on the held-out ``test``
+    split when the dataset has one (else ``train_pbr``, said so in the output) with
+    ground-truth boxes, scored by ``nerfpose eval``: AR_BOP, AR_MSSD, AR_MSPD, ADD/ADI recall,
+    3D IoU50;
+(c) seconds per object: rendering per hypothesis, all rendering, networks, total;
+(d) training cost per step (render / network) and the steps trained, from the checkpoints'
+    own logs (the last steps' history they store).
+
+Checkpoints: ``--coarse`` / ``--refiner`` (run folders), or, when not given, small narrow ones
+trained here on ``train_pbr`` with the mesh renderer for ``--train-minutes`` each.
+
+Run: ``.venv/bin/python benchmarks/pose.py [--dataset build/default] [--coarse RUN --refiner RUN]
+[--train-minutes 4] [--renderers mesh,nerf] [--nerf-root DIR] [--out benchmarks/out/pose.json]``.
+Prints a Markdown table and writes the JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from nerfpose.data.index import DatasetIndex  # noqa: E402
+from nerfpose.eval.report import run_eval  # noqa: E402
+from nerfpose.formats.bop_read import read_model_points, read_models_info  # noqa: E402
+from nerfpose.pose.checkpoint import load_pose_checkpoint  # noqa: E402
+from nerfpose.pose.detections import load_inputs  # noqa: E402
+from nerfpose.pose.errors import PoseInputError  # noqa: E402
+from nerfpose.pose.estimation import PoseEstimator, estimate_dataset  # noqa: E402
+from nerfpose.pose.renderers import load_renderers  # noqa: E402
+from nerfpose.pose.samples import symmetry_matrices  # noqa: E402
+from nerfpose.pose.training import perturb_poses  # noqa: E402
+
+METRICS = ("AR_BOP", "AR_MSSD", "AR_MSPD", "AR_ADD", "AR_ADI", "IoU50")
+
+
+def material_families(index: DatasetIndex) -> dict[int, str]:
+    return {oid: str(o.get("shader", "unknown")).split("/")[0] for oid, o in index.objects.items()}
+
+
+def pick_split(index: DatasetIndex) -> str:
+    return "test" if any(p.startswith("test/") and p.endswith("/scene_gt.json") for p in index.files) else "train_pbr"
+
+
+# -- checkpoints --------------------------------------------------------------------------------
+
+
+def train_small(dataset: str, stage: str, minutes: float, out_dir: Path, device: str) -> Path:
+    """A narrow network trained on train_pbr with the mesh renderer (the benchmark's fallback)."""
+    from nerfpose.pose.samples import PoseObjectSamples
+    from nerfpose.pose.training import PoseTrainer, TrainConfig
+
+    cfg = TrainConfig(dataset=str(dataset), split="train_pbr", stage=stage, renderer="mesh", backbone="narrow",
+                      crop_size=(64, 48), batch_size=8, warmup_steps=20, steps=None, minutes=minutes,
+                      device=device, checkpoint_every=0)
+    samples = PoseObjectSamples(dataset, "train_pbr", n_points=cfg.n_points)
+    trainer = PoseTrainer(cfg, samples, load_renderers(dataset, "mesh", samples.obj_ids))
+    summary = trainer.train(out_dir, progress=False)
+    (out_dir / "summary.json").write_text(json.dumps({**summary, "device": str(trainer.device)}, indent=2) + "\n")
+    return out_dir
+
+
+def training_cost(ckpt_path: str | Path) -> dict:
+    """(d) from the checkpoint's own log: steps, mean seconds per step split render/network."""
+    ck = load_pose_checkpoint(ckpt_path, "cpu")
+    tail = ck.extra.get("history_tail") or []
+    out = {"path": str(ck.path), "head": ck.head, "steps": ck.step, "renderer": ck.renderer_kind,
+           "backbone": ck.network.config.get("backbone"), "crop_size": list(ck.crop_size),
+           "batch_size": ck.train_config.get("batch_size"), "logged_steps": len(tail)}
+    for k in ("seconds", "render", "network", "other"):
+        vals = [float(r[k]) for r in tail if k in r]
+        out[f"{k}_s_per_step"] = float(np.mean(vals)) if vals else None
+    summary = ck.path.parent / "summary.json"   # `pose train` writes the whole run's means here
+    if summary.is_file():
+        sm = json.loads(summary.read_text())
+        out["source"] = str(summary)
+        out["seconds_s_per_step"] = sm.get("s_per_step", out["seconds_s_per_step"])
+        out["render_s_per_step"] = sm.get("render_s_per_step", out["render_s_per_step"])
+        out["network_s_per_step"] = sm.get("network_s_per_step", out["network_s_per_step"])
+        out["device"] = sm.get("device")
+    return out
+
+
+# -- (a) refiner alone ------------------------------------------------------------------------
+
+
+def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, float]:
+    """(rotation error deg, translation error cm), the symmetry that best matches the rotation."""
+    G = T_gt[None] @ syms                      # equivalent ground-truth poses
+    cos = (np.einsum("ij,sij->s", T[:3, :3], G[:, :3, :3]) - 1.0) / 2.0
+    ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    s = int(np.argmin(ang))
+    return float(ang[s]), float(100.0 * np.linalg.norm(T[:3, 3] - G[s, :3, 3]))
+
+
+def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], syms: dict[int, np.ndarray],
+                  draws: int, seed: int, iterations: int = 3) -> dict:
+    from PIL import Image
+
+    rng = np.random.default_rng(seed)
+    errs: dict[str, list] = {}
+    for (sid, iid), rec in sorted(inputs.images.items()):
+        gts = [g for g in rec.gt if g.visib_fract >= 0.1 and g.obj_id in estimator.renderers]
+        if not gts:
+            continue
+        rgb = np.asarray(Image.open(rec.rgb_path).convert("RGB"))
+        for g in gts:
+            for T0 in perturb_poses(np.repeat(g.T_cam_obj[None], draws, axis=0), rng, 15.0, 0.01, 0.05):
+                trace: list = []
+                estimator.refine(rgb, rec.K, g.obj_id, T0, iterations=iterations, trace=trace)
+                trace = [T0] + trace + [trace[-1] if trace else T0] * (iterations - len(trace))
+                errs.setdefault(families[g.obj_id], []).append([_errors(T, g.T_cam_obj, syms[g.obj_id]) for T in trace])
+    out = {}
+    for fam, e in sorted(errs.items()):
+        a = np.asarray(e)  # (n, iterations + 1, 2)
+        out[fam] = {"n": len(a), "rot_deg": np.median(a[:, :, 0], axis=0).round(3).tolist(),
+                    "trans_cm": np.median(a[:, :, 1], axis=0).round(3).tolist()}
+    return out
+
+
+# -- (b), (c) the pipeline ----------------------------------------------------------------------
+
+
+def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str, out_dir: Path,
+             families: dict[int, str], nerf_root: str | None, device: str) -> dict:
+    csv = out_dir / f"results_{renderer}.csv"
+    t0 = time.perf_counter()
+    s = estimate_dataset(dataset, split, renderer, coarse, refiner, str(csv), nerf_root=nerf_root,
+                         device=device, progress=False)
+    wall = time.perf_counter() - t0
+    ev = run_eval(str(csv), dataset, out_dir=str(out_dir / f"eval_{renderer}"), split=split, echo=False)
+    per_fam: dict[str, dict] = {}
+    for fam in sorted(set(families.values())):
+        objs = [(o, r) for o, r in ev["per_object"].items() if families.get(int(o)) == fam and r["n_targets"] > 0]
+        if not objs:
+            continue
+        n = sum(r["n_targets"] for _, r in objs)
+        row = {k: sum(r[k] * r["n_targets"] for _, r in objs) / n for k in METRICS}
+        ests = [e for e in s["per_estimate"] if families.get(e["obj_id"]) == fam]
+        for k in ("render_per_hypothesis_s", "render_s", "network_s", "total_s"):
+            row[k] = float(np.mean([e[k] for e in ests])) if ests else None
+        row["n_targets"] = n
+        per_fam[fam] = row
+    return {"split": split, "all": {k: ev[k] for k in METRICS}, "per_material": per_fam,
+            "mean_per_object_s": s["mean_per_object"], "n_estimates": s["n_estimates"], "wall_s": wall,
+            "csv": str(csv)}
+
+
+# -- report -------------------------------------------------------------------------------------
+
+
+def markdown(res: dict) -> str:
+    L = [f"## Pose benchmark on `{res['dataset']}` (split `{res['split']}`, {res['device']}, "
+         f"{res['threads']} torch threads)", ""]
+    if res["split"] != "test":
+        L += ["Note: no held-out test split in this dataset; (b) runs on train_pbr, which the networks trained on.", ""]
+    L += ["### (a) Refiner alone from perturbed ground truth: median error after 0 / 1 / 2 / 3 iterations", "",
+          "| Renderer | Material | n | rotation (deg) | translation (cm) |", "|---|---|---|---|---|"]
+    for r, rr in res["renderers"].items():
+        for fam, a in rr.get("refiner_alone", {}).items():
+            L.append(f"| {r} | {fam} | {a['n']} | {' / '.join(f'{v:.1f}' for v in a['rot_deg'])} | "
+                     f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} |")
+    L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
+          "| Renderer | Material | targets | " + " | ".join(METRICS) + " | render/hyp (ms) | render (s) | networks (s) | total (s) |",
+          "|" + "---|" * (len(METRICS) + 7)]
+    for r, rr in res["renderers"].items():
+        if "skipped" in rr:
+            L.append(f"| {r} | skipped: {rr['skipped']} |" + " |" * (len(METRICS) + 5))
+            continue
+        p = rr["pipeline"]
+        rows = list(p["per_material"].items()) + [("all", {**p["all"], **{k: p["mean_per_object_s"][k] for k in p["mean_per_object_s"]},
+                                                         "n_targets": p["n_estimates"]})]
+        for fam, m in rows:
+            L.append(f"| {r} | {fam} | {m['n_targets']} | " + " | ".join(f"{100 * m[k]:.1f}" for k in METRICS)
+                     + f" | {1e3 * m['render_per_hypothesis_s']:.2f} | {m['render_s']:.3f} | {m['network_s']:.3f} | {m['total_s']:.3f} |")
+    L += ["", "### (d) Training cost (from the checkpoints' logs)", "",
+          "| Network | steps | backbone | crop | batch | s/step | render s/step | network s/step |", "|---|---|---|---|---|---|---|---|"]
+    for t in res["training"]:
+        f = lambda v: "?" if v is None else f"{v:.3f}"  # noqa: E731
+        L.append(f"| {t['head']} ({t['renderer']}) | {t['steps']} | {t['backbone']} | {t['crop_size'][0]}x{t['crop_size'][1]} | "
+                 f"{t['batch_size']} | {f(t['seconds_s_per_step'])} | {f(t['render_s_per_step'])} | {f(t['network_s_per_step'])} |")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dataset", default=str(REPO / "build" / "default"))
+    ap.add_argument("--coarse", default=None, metavar="RUN")
+    ap.add_argument("--refiner", default=None, metavar="RUN")
+    ap.add_argument("--train-minutes", type=float, default=4.0, help="per network, when --coarse/--refiner are not given")
+    ap.add_argument("--renderers", default="mesh,nerf")
+    ap.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default DATASET/nerf)")
+    ap.add_argument("--split", default=None, help="default: test when the dataset has it, else train_pbr")
+    ap.add_argument("--draws", type=int, default=2, help="perturbations per object for (a)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "pose.json"))
+    args = ap.parse_args(argv)
+
+    torch.set_num_threads(args.threads)
+    if not (Path(args.dataset) / "dataset.json").is_file():
+        print(f"benchmarks/pose.py: {args.dataset}/dataset.json not found (build the dataset first: make dataset)", file=sys.stderr)
+        return 2
+    out_path = Path(args.out)
+    work = out_path.parent / (out_path.stem + "_work")
+    work.mkdir(parents=True, exist_ok=True)
+    index = DatasetIndex.load(args.dataset)
+    families = material_families(index)
+    split = args.split or pick_split(index)
+
+    coarse, refiner = args.coarse, args.refiner
+    if coarse is None:
+        coarse = str(train_small(args.dataset, "coarse", args.train_minutes, work / "train_coarse", args.device))
+    if refiner is None:
+        refiner = str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device))
+
+    res = {"dataset": args.dataset, "split": split, "device": args.device, "threads": args.threads,
+           "coarse": coarse, "refiner": refiner, "families": {str(k): v for k, v in families.items()},
+           "training": [training_cost(coarse), training_cost(refiner)], "renderers": {}}
+    inputs = load_inputs(args.dataset, split)
+    info = read_models_info(args.dataset)
+    obj_ids = sorted({g.obj_id for r in inputs.images.values() for g in r.gt})
+    syms = {o: symmetry_matrices(info[o], 0.01) for o in obj_ids}
+    points = {o: read_model_points(args.dataset, o) for o in obj_ids}
+    ck_c = load_pose_checkpoint(coarse, args.device, head="coarse")
+    ck_r = load_pose_checkpoint(refiner, args.device, head="refiner")
+    for r in args.renderers.split(","):
+        t0 = time.perf_counter()
+        try:
+            renderers = load_renderers(args.dataset, r, obj_ids, nerf_root=args.nerf_root, device=args.device)
+        except PoseInputError as exc:
+            res["renderers"][r] = {"skipped": " ".join(str(exc).split())}
+            print(f"{r}: skipped ({res['renderers'][r]['skipped']})", file=sys.stderr)
+            continue
+        est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
+        rr = {"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed)}
+        rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner, work, families, args.nerf_root, args.device)
+        rr["wall_s"] = time.perf_counter() - t0
+        res["renderers"][r] = rr
+        print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)
+    md = markdown(res)
+    print(md)
+    out_path.write_text(json.dumps(res, indent=1) + "\n")
+    out_path.with_suffix(".md").write_text(md)
+    print(f"wrote {out_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

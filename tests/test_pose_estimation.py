@@ -1,0 +1,134 @@
+"""`nerfpose pose estimate` end to end on the smoke build: real renders, real (tiny) networks.
+
+Networks are narrow ResNets at a 32 x 24 crop, untrained (seeded) and saved through the pose
+checkpoint functions, so the CLI loads them as it would any trained run. The refiner is
+identity-initialised (its last layer is zero), which makes refining ground truth a fixed point.
+Ground truth for the checks is read here from the BOP JSON files, not through the pose code.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nerfpose.cli import main
+from nerfpose.eval.results import Estimate, read_results, write_results
+from nerfpose.pose.checkpoint import save_pose_checkpoint
+from nerfpose.pose.networks import PoseNetwork
+
+CROP = [32, 24]
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory) -> dict[str, Path]:
+    torch.manual_seed(0)
+    root = tmp_path_factory.mktemp("pose_ckpt")
+    cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow"}
+    out = {}
+    for head in ("coarse", "refiner"):
+        net = PoseNetwork(head, backbone="narrow", render_channels=3)
+        out[head] = save_pose_checkpoint(root / head, net, None, 0, cfg)
+    head = torch.load(out["refiner"], weights_only=True)["network"]
+    assert float(head["head.weight"].abs().sum() + head["head.bias"].abs().sum()) == 0.0  # identity refiner
+    return out
+
+
+def _gt(root: Path, split: str = "train_pbr") -> dict[tuple[int, int], list[dict]]:
+    """scene_gt.json entries (mm) with their visib_fract, read straight from the files."""
+    out = {}
+    for sdir in sorted((root / split).iterdir()):
+        gt = json.loads((sdir / "scene_gt.json").read_text())
+        info = json.loads((sdir / "scene_gt_info.json").read_text())
+        for im, lst in gt.items():
+            out[(int(sdir.name), int(im))] = [{**g, **i} for g, i in zip(lst, info[im])]
+    return out
+
+
+def _estimate(dataset: Path, ckpt: dict, out: Path, *extra: str, capsys=None) -> tuple[int, str]:
+    argv = ["pose", "estimate", "--dataset", str(dataset), "--split", "train_pbr", "--renderer", "mesh",
+            "--coarse", str(ckpt["coarse"]), "--refiner", str(ckpt["refiner"]), "--out", str(out),
+            "--device", "cpu", "--quiet", *extra]
+    rc = main(argv)
+    err = capsys.readouterr().err if capsys is not None else ""
+    return rc, err
+
+
+def test_pipeline_writes_a_csv_that_eval_scores(smoke_build, checkpoints, tmp_path, capsys):
+    out = tmp_path / "res.csv"
+    rc, err = _estimate(smoke_build, checkpoints, out, "--viz", str(tmp_path / "viz"), capsys=capsys)
+    assert rc == 0, err
+    rows = read_results(str(out))
+    gt = _gt(smoke_build)
+    wanted = sorted((s, i, g["obj_id"]) for (s, i), lst in gt.items() for g in lst if g["visib_fract"] > 0)
+    assert sorted((e.scene_id, e.im_id, e.obj_id) for e in rows) == wanted
+    for e in rows:
+        assert np.allclose(e.R @ e.R.T, np.eye(3), atol=1e-6) and e.t[2] > 0 and 0.0 <= e.score <= 1.0
+        # BOP's time is per image: every estimate of an image carries the same measured seconds
+        same = {r.time for r in rows if (r.scene_id, r.im_id) == (e.scene_id, e.im_id)}
+        assert len(same) == 1 and e.time > 0
+    pictures = sorted(p.name for p in (tmp_path / "viz").iterdir())
+    assert pictures == sorted({f"{s:06d}_{i:06d}.png" for s, i, _ in wanted})
+
+    assert main(["eval", str(out), "--dataset", str(smoke_build), "--split", "train_pbr",
+                 "--out", str(tmp_path / "eval")]) == 0
+    scores = json.loads((tmp_path / "eval" / "eval.json").read_text())
+    for k in ("AR_BOP", "AR_MSSD", "AR_MSPD", "AR_ADD", "AR_ADI", "IoU50"):
+        assert 0.0 <= scores[k] <= 1.0
+
+
+def test_identity_refiner_keeps_ground_truth_init_poses(smoke_build, checkpoints, tmp_path, capsys):
+    gt = _gt(smoke_build)
+    init = [Estimate(s, i, g["obj_id"], 0.5, np.array(g["cam_R_m2c"], float).reshape(3, 3),
+                     np.array(g["cam_t_m2c"], float) / 1000.0)
+            for (s, i), lst in sorted(gt.items()) for g in lst if g["visib_fract"] > 0]
+    write_results(str(tmp_path / "init.csv"), init)
+    out = tmp_path / "refined.csv"
+    rc, err = _estimate(smoke_build, checkpoints, out, "--init-poses", str(tmp_path / "init.csv"), capsys=capsys)
+    assert rc == 0, err
+    got = {(e.scene_id, e.im_id, e.obj_id): e for e in read_results(str(out))}
+    assert len(got) == len(init)
+    for e in init:
+        r = got[(e.scene_id, e.im_id, e.obj_id)]
+        np.testing.assert_allclose(r.R, e.R, atol=1e-12)
+        np.testing.assert_allclose(r.t, e.t, atol=1e-12)
+        assert r.score == e.score
+
+
+def _detections(path: Path, smoke_build: Path, **change) -> Path:
+    (s, i), lst = sorted(_gt(smoke_build).items())[0]
+    det = {"scene_id": s, "image_id": i, "category_id": lst[0]["obj_id"], "bbox": lst[0]["bbox_visib"], "score": 0.9}
+    path.write_text(json.dumps([{**det, **change}]))
+    return path
+
+
+@pytest.mark.parametrize("case", ["unknown_object", "unknown_image", "missing_checkpoint",
+                                  "coarse_as_refiner", "missing_split"])
+def test_bad_input_exits_2_naming_it_and_writes_nothing(smoke_build, checkpoints, tmp_path, capsys, case):
+    out = tmp_path / "res.csv"
+    ck = dict(checkpoints)
+    extra: list[str] = ["--viz", str(tmp_path / "viz")]
+    if case == "unknown_object":
+        extra += ["--detections", str(_detections(tmp_path / "d.json", smoke_build, category_id=99))]
+        named = "99"
+    elif case == "unknown_image":
+        extra += ["--detections", str(_detections(tmp_path / "d.json", smoke_build, image_id=777))]
+        named = "777"
+    elif case == "missing_checkpoint":
+        ck["refiner"] = tmp_path / "no_such_run"
+        named = "no_such_run"
+    elif case == "coarse_as_refiner":
+        ck["refiner"] = ck["coarse"]
+        named = "--refiner"
+    else:
+        extra += ["--split", "no_such_split"]
+        named = "no_such_split"
+    rc, err = _estimate(smoke_build, ck, out, *extra, capsys=capsys)
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and named in lines[0], err
+    assert not out.exists() and not (tmp_path / "viz").exists()
+    assert not list(tmp_path.glob(".res.csv*"))
