@@ -38,6 +38,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/scene_speed.py
 	@if [ -f build/default/dataset.json ]; then $(PY) benchmarks/nerf.py --dataset build/default; \
 	else echo "benchmarks/nerf.py skipped: run 'make dataset' first (it trains on build/default)"; fi
+	@if [ -f build/default/dataset.json ]; then $(PY) benchmarks/pose.py --dataset build/default; \
+	else echo "benchmarks/pose.py skipped: run 'make dataset' first (it estimates poses on build/default)"; fi
 
 clean:
 	rm -rf build benchmarks/out
