@@ -26,8 +26,8 @@ import bpy  # noqa: E402  (after numpy: bpy's numpy must be the venv's)
 
 from blender_jobs import _bpy_scene as bs
 from blender_jobs._room import build_room
-from nerfpose.formats.images import read_exr_channels, strip_png_metadata, write_depth_exr, write_mask_png
-from nerfpose.formats.nerf_capture import build_transforms, frame_names, write_json
+from nerfpose.formats.images import read_exr_channels, strip_png_metadata, write_depth_exr, write_depth_png_mm, write_mask_png
+from nerfpose.formats.nerf_capture import build_transforms, depth_exr_name, frame_names, write_json
 from nerfpose.spec.shaders import principled_inputs
 
 OBJECT_PASS_INDEX = 1
@@ -97,7 +97,8 @@ def convert_geometry(work: Path, n_views: int) -> None:
         depth = next(v for k, v in ch.items() if k.endswith("Depth.Z"))
         index = next(v for k, v in ch.items() if k.endswith("Object Index.X"))
         names = frame_names(i)
-        write_depth_exr(work / names["depth_file_path"], depth)
+        write_depth_exr(work / depth_exr_name(i), depth)  # exact, for our readers
+        write_depth_png_mm(work / names["depth_file_path"], depth)  # 1 mm steps, for nerfstudio / instant-ngp
         write_mask_png(work / names["mask_path"], np.rint(index) == OBJECT_PASS_INDEX)
     shutil.rmtree(work / "_geometry")
 
@@ -111,7 +112,8 @@ def write_metadata(spec: dict, spec_hash: str, work: Path, device: str) -> None:
     extra = {
         "object_id": obj["id"], "object_name": obj["name"], "model": obj["model"],
         "tight_box": obj["tight_box"], "crop_box": obj["crop_box"], "material": spec["material"],
-        "radii_m": spec["rig"]["radii_m"], "depth": "planar z, metres, float32 EXR channel Y",
+        "radii_m": spec["rig"]["radii_m"],
+        "depth": "planar z; nerfpose.depth_exr: metres, float32 EXR channel Y; depth_file_path/depth_path: uint16 PNG, mm (0 = none)",
         "masks": "object silhouette from geometry (255 = object)", "pixel_centre": "i + 0.5",
     }
     files = build_transforms(K, cam["width"], cam["height"], poses_cv, frame_extras, spec["splits"], extra,

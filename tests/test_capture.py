@@ -98,7 +98,8 @@ def test_transforms_json_fields_and_rig(smoke_build):
         assert sum(len(s) for s in splits) == len(files) and set.union(*splits) == set(files)
         for s in ("train", "val", "test"):
             st = json.loads((cap / f"transforms_{s}.json").read_text())
-            assert [f["file_path"] for f in st["frames"]] == sorted(t[f"{s}_filenames"])
+            # the Blender synthetic convention: file_path without its extension (blender-data appends .png)
+            assert [f["file_path"] + ".png" for f in st["frames"]] == sorted(t[f"{s}_filenames"])
             assert st["fl_x"] == t["fl_x"]
 
 
@@ -114,7 +115,7 @@ def test_masks_and_depth_match_independent_raycast(smoke_build, obj):
         T_cv = np.array(fr["transform_matrix"]) @ GL_TO_CV
         hit, depth_rc = raycast(mesh, K, T_cv, t["w"], t["h"])
         mask = read_mask(cap / fr["mask_path"])
-        depth = read_depth(cap / fr["depth_file_path"])
+        depth = read_depth(cap / fr["nerfpose"]["depth_exr"])  # the exact float EXR (depth_file_path: mm PNG)
         ious.append(iou(mask, hit))
         both = mask & hit
         depth_errs.append(np.abs(depth[both] - depth_rc[both]) / depth_rc[both])

@@ -68,7 +68,7 @@ def test_depth_of_a_facing_wall_is_planar(wall_capture):
     t = read_transforms(wall_capture)
     half = json.loads((wall_capture / "capture.json").read_text())["room"]["half_size_m"]
     for fr in t["frames"]:
-        depth = read_depth(wall_capture / fr["depth_file_path"])
+        depth = read_depth(wall_capture / fr["nerfpose"]["depth_exr"])
         wall = ~read_mask(wall_capture / fr["mask_path"])
         expected = fr["nerfpose"]["radius_m"] + half  # camera to the opposite wall, along the axis
         d = depth[wall]

@@ -84,9 +84,9 @@ def test_truncated_and_missing_files_are_named(smoke_copy):
     with pytest.raises(DatasetFileError, match=rf"{first['mask_path']}.*missing"):
         load_views(DatasetIndex.load(smoke_copy), 2, "test")
     second = frames[t["train_filenames"][0]]
-    with open(cap / second["depth_file_path"], "ab") as f:
+    with open(cap / second["nerfpose"]["depth_exr"], "ab") as f:  # the depth our readers use
         f.write(b"\0")
-    with pytest.raises(DatasetFileError, match=rf"{second['depth_file_path']}.*size"):
+    with pytest.raises(DatasetFileError, match=rf"{second['nerfpose']['depth_exr']}.*size"):
         load_views(DatasetIndex.load(smoke_copy), 2, "train")
 
 

@@ -1,4 +1,5 @@
-"""Image files at the format boundary: 8-bit PNG masks/colours and float32 OpenEXR depth."""
+"""Image files at the format boundary: 8-bit PNG masks/colours, JPEG colours, float32 OpenEXR
+depth and 16-bit millimetre PNG depth (the form other tools read)."""
 
 from __future__ import annotations
 
@@ -41,6 +42,60 @@ def read_depth_exr(path: str | Path) -> np.ndarray:
     return channels[DEPTH_CHANNEL].astype(np.float32)
 
 
+#: A millimetre depth PNG value x DEPTH_PNG_M_PER_UNIT = metres. This is nerfstudio's default
+#: ``depth_unit_scale_factor`` and the ``integer_depth_scale`` we write for instant-ngp.
+DEPTH_PNG_M_PER_UNIT = 1e-3
+_UINT16_MAX = 65535
+
+
+def depth_to_mm_values(depth_m: np.ndarray) -> np.ndarray:
+    """uint16 millimetres of a planar depth map (metres), rounded to the nearest millimetre.
+
+    No surface (0, inf, nan) and anything beyond 65.535 m become 0, which every reader of
+    integer depth takes as "no depth" (rather than clipping it to a wrong, finite value).
+    """
+    d = np.asarray(depth_m, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        v = np.rint(d / DEPTH_PNG_M_PER_UNIT)
+        ok = np.isfinite(v) & (v > 0) & (v <= _UINT16_MAX)
+    return np.where(ok, v, 0).astype(np.uint16)
+
+
+def write_depth_png_mm(path: str | Path, depth_m: np.ndarray) -> np.ndarray:
+    """Planar depth (metres) as a 16-bit greyscale PNG in millimetres; returns the values written."""
+    values = depth_to_mm_values(depth_m)
+    if values.ndim != 2:
+        raise ValueError(f"{path}: depth must be (h, w), got shape {values.shape}")
+    Image.fromarray(values).save(path)  # uint16 -> 16-bit greyscale PNG, no metadata chunks
+    return values
+
+
+def read_depth_png_mm(path: str | Path) -> np.ndarray:
+    """Metres (float64) from a 16-bit millimetre depth PNG; 0 where there is no depth."""
+    with Image.open(path) as im:
+        if im.mode not in ("I;16", "I"):
+            raise ValueError(f"{path}: expected a 16-bit greyscale depth PNG, found mode {im.mode}")
+        return np.asarray(im, dtype=np.float64) * DEPTH_PNG_M_PER_UNIT
+
+
+#: JPEG quality of colour images written as JPEG (BOP's PBR sets are JPEG; >= 95 keeps
+#: glass edges and caustics close to the lossless render).
+JPEG_QUALITY = 95
+
+
+def png_to_jpeg(png_path: str | Path, jpg_path: str | Path, quality: int = JPEG_QUALITY) -> None:
+    """Re-encode a colour PNG as a baseline JPEG and delete the PNG.
+
+    Full-resolution chroma (4:4:4, no subsampling): small objects at tens of pixels lose their
+    colour edges under 4:2:0. No EXIF or comment is written and Pillow's encoder is
+    deterministic, so the same pixels give the same bytes.
+    """
+    with Image.open(png_path) as im:
+        rgb = im.convert("RGB")
+    rgb.save(jpg_path, format="JPEG", quality=int(quality), subsampling=0, optimize=False, progressive=False)
+    Path(png_path).unlink()
+
+
 def write_mask_png(path: str | Path, mask: np.ndarray) -> None:
     """A boolean mask as an 8-bit single-channel PNG (255 = object)."""
     Image.fromarray(np.where(mask, 255, 0).astype(np.uint8), mode="L").save(path)
@@ -52,7 +107,7 @@ def read_mask_png(path: str | Path) -> np.ndarray:
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
-    """(h, w, 3) uint8 sRGB image."""
+    """(h, w, 3) uint8 sRGB image (PNG or JPEG)."""
     return np.asarray(Image.open(path).convert("RGB"))
 
 

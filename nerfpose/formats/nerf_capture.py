@@ -4,6 +4,17 @@ Writers build plain dicts (pure numpy, no bpy) so the Blender job and the tests 
 ``load_capture`` reads a folder back into OpenCV camera-to-world poses and our K convention.
 Extra keys of ours sit under the single key ``"nerfpose"`` (top level and per frame), which
 both readers ignore.
+
+Depth is written twice per view: ``depth/<i>.exr`` (float32 planar metres, exact; what our
+own readers use, named per frame by ``nerfpose.depth_exr``) and ``depth/<i>.png`` (uint16
+planar millimetres, 1 mm steps, 0 = no depth), the form other tools read with their default
+settings: nerfstudio's ``depth_file_path`` (value x ``depth_unit_scale_factor`` 1e-3 = metres)
+and instant-ngp's ``depth_path`` with the top-level ``integer_depth_scale`` (value x 1e-3 =
+metres, the unit of ``transform_matrix``).
+
+``transforms_<split>.json`` follow the Blender synthetic convention instead: ``file_path``
+without its extension (nerfstudio's ``blender-data`` parser appends ``.png``; instant-ngp
+tries the image extensions) and ``camera_angle_x``; the full intrinsics stay in them too.
 """
 
 from __future__ import annotations
@@ -16,15 +27,32 @@ import numpy as np
 
 from ..geometry import cv_to_gl, gl_to_cv
 from ..geometry.camera import fov_from_intrinsics
+from .images import DEPTH_PNG_M_PER_UNIT
 
 EXTRA_KEY = "nerfpose"
 SPLITS = ("train", "val", "test")
 
 
 def frame_names(index: int) -> dict[str, str]:
-    """Relative paths of one view's files (extensions included, as both readers expect)."""
+    """Relative paths of one view's files as ``transforms.json`` names them (extensions included).
+
+    ``depth_file_path`` (nerfstudio) and ``depth_path`` (instant-ngp) are the same 16-bit
+    millimetre PNG; the exact float EXR is :func:`depth_exr_name`.
+    """
     stem = f"{index:04d}"
-    return {"file_path": f"images/{stem}.png", "depth_file_path": f"depth/{stem}.exr", "mask_path": f"masks/{stem}.png"}
+    return {"file_path": f"images/{stem}.png", "depth_file_path": f"depth/{stem}.png", "depth_path": f"depth/{stem}.png",
+            "mask_path": f"masks/{stem}.png"}
+
+
+def depth_exr_name(index: int) -> str:
+    """Relative path of one view's float32 planar-metres depth EXR (our readers' depth)."""
+    return f"depth/{index:04d}.exr"
+
+
+def blender_file_path(file_path: str) -> str:
+    """``images/0002.png`` -> ``images/0002``: the Blender synthetic convention (no extension)."""
+    stem, dot, _ = file_path.rpartition(".")
+    return stem if dot else file_path
 
 
 def ngp_scale_and_aabb(crop_radius_m: float, room_half_size_m: float) -> tuple[float, int]:
@@ -72,10 +100,13 @@ def build_transforms(
         "aabb_scale": int(aabb_scale),
         "scale": float(ngp_scale),
         "offset": [0.5, 0.5, 0.5],
+        # instant-ngp: depth_path value x integer_depth_scale = the unit of transform_matrix (m).
+        "integer_depth_scale": DEPTH_PNG_M_PER_UNIT,
     }
     frames = []
     for i, (T, fx) in enumerate(zip(poses_world_cam_cv, frame_extras)):
-        frames.append({**frame_names(i), "transform_matrix": _matrix(cv_to_gl(T)), EXTRA_KEY: fx})
+        frames.append({**frame_names(i), "transform_matrix": _matrix(cv_to_gl(T)),
+                       EXTRA_KEY: {**fx, "depth_exr": depth_exr_name(i)}})
     split_files = {s: [frames[i]["file_path"] for i in splits[s]] for s in SPLITS}
     files = {
         "transforms.json": {
@@ -86,7 +117,8 @@ def build_transforms(
         }
     }
     for s in SPLITS:
-        files[f"transforms_{s}.json"] = {**header, EXTRA_KEY: {**extra, "split": s}, "frames": [frames[i] for i in splits[s]]}
+        blender_frames = [{**frames[i], "file_path": blender_file_path(frames[i]["file_path"])} for i in splits[s]]
+        files[f"transforms_{s}.json"] = {**header, EXTRA_KEY: {**extra, "split": s}, "frames": blender_frames}
     return files
 
 
@@ -99,10 +131,11 @@ def write_json(path: str | Path, data: dict) -> None:
 class CaptureFrame:
     index: int
     image_path: Path
-    depth_path: Path
+    depth_path: Path  # float32 planar metres (EXR)
     mask_path: Path
     T_world_cam: np.ndarray  # OpenCV camera-to-world, metres
     extra: dict
+    depth_png_path: Path | None = None  # uint16 millimetres, for other tools
 
 
 @dataclass
@@ -132,7 +165,12 @@ def load_capture(root: str | Path) -> Capture:
     by_file = {}
     for i, fr in enumerate(data["frames"]):
         T = gl_to_cv(np.array(fr["transform_matrix"], dtype=np.float64))
-        frames.append(CaptureFrame(i, root / fr["file_path"], root / fr["depth_file_path"], root / fr["mask_path"], T, fr.get(EXTRA_KEY, {})))
+        extra = fr.get(EXTRA_KEY, {})
+        # Captures written before the millimetre PNG existed name the EXR in depth_file_path.
+        exr = extra.get("depth_exr", fr["depth_file_path"])
+        png = fr.get("depth_path")
+        frames.append(CaptureFrame(i, root / fr["file_path"], root / exr, root / fr["mask_path"], T, extra,
+                                   root / png if png else None))
         by_file[fr["file_path"]] = i
     splits = {s: [by_file[f] for f in data.get(f"{s}_filenames", [])] for s in SPLITS}
     return Capture(root, K, int(data["w"]), int(data["h"]), frames, splits, data.get(EXTRA_KEY, {}))
