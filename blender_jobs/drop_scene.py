@@ -42,7 +42,7 @@ from blender_jobs import _bpy_scene as bs
 from blender_jobs._physics import Body, DropResult, drop
 from blender_jobs._room import wall_material
 from nerfpose.formats import bop
-from nerfpose.formats.images import read_exr_channels, strip_png_metadata
+from nerfpose.formats.images import png_to_jpeg, read_exr_channels, strip_png_metadata
 from nerfpose.geometry import cv_to_gl
 from nerfpose.farm.plan_scenes import floor_pose, in_image, sample_view, too_close
 from nerfpose.spec.seeding import rng_for
@@ -177,11 +177,16 @@ def sample_cameras(spec: dict, scene_spec: dict, scene, objs, models: dict, kept
 # --------------------------------------------------------------------------------------
 
 
-def render_beauty(scene, folder: Path, n: int) -> list[float]:
+def render_beauty(scene, folder: Path, n: int, rgb_format: str = "png") -> list[float]:
+    """Renders PNGs; for ``rgb_format`` jpg re-encodes them (quality 95, 4:4:4) and removes the PNGs."""
     bs.set_png_output(scene, str(folder / "rgb" / "######"))
     seconds = bs.render_animation(scene)
     for i in range(n):
-        strip_png_metadata(folder / "rgb" / f"{i:06d}.png")
+        png = folder / "rgb" / f"{i:06d}.png"
+        if rgb_format == "jpg":
+            png_to_jpeg(png, png.with_suffix(".jpg"))
+        else:
+            strip_png_metadata(png)
     return seconds
 
 
@@ -261,7 +266,8 @@ def make_scene(spec: dict, scene_spec: dict, models: dict, folder: Path, run_cfg
     cam_obj = bs.keyframed_camera(scene, K, cam["width"], cam["height"], [cv_to_gl(T) for T in views], (1e-3, 50.0))
     t_setup = (time.perf_counter() - t0) - t_physics
     n = len(views)
-    beauty = render_beauty(scene, folder, n)
+    split = Path(scene_spec["output"]).parts[0]
+    beauty = render_beauty(scene, folder, n, bop.rgb_format_for_split(split, spec.get("rgb_format")))
     t1 = time.perf_counter()
     tmp = folder.parent / f"_geometry_{folder.name}"
     render_ground_truth(scene, objs, cam_obj, tmp)

@@ -147,7 +147,8 @@ def test_layout_and_our_reader(scenes_out):
         assert sorted(gt, key=int) == ["0", "1", "2", "3"]
         for im, gts in gt.items():
             i = int(im)
-            assert Image.open(sdir / "rgb" / f"{i:06d}.png").size == (64, 64)
+            with Image.open(sdir / "rgb" / f"{i:06d}.jpg") as im:  # train_pbr colour is JPEG, as in BOP
+                assert im.size == (64, 64) and im.format == "JPEG"
             assert Image.open(sdir / "depth" / f"{i:06d}.png").mode.startswith("I")  # 16 bit
             for k in range(len(gts)):
                 for sub in ("mask", "mask_visib"):

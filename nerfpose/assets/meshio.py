@@ -379,3 +379,70 @@ def load_bop_model(path: str | Path) -> trimesh.Trimesh:
         vertex_normals=np.asarray(mesh.vertex_normals, dtype=np.float64),
         process=False,
     )
+
+
+# --------------------------------------------------------------------------------------
+# BOP evaluation models (models_eval/)
+# --------------------------------------------------------------------------------------
+
+#: Grid cell of the evaluation models, as a fraction of the object's diameter: about one
+#: vertex per cell the surface passes through, i.e. ~area / cell^2 vertices whatever the
+#: object's size (a 16 mm nut gets 0.32 mm spacing, a 150 mm bottle 3 mm).
+EVAL_CELL_FRACTION = 0.02
+
+
+def resample_for_eval(mesh: trimesh.Trimesh, cell: float) -> trimesh.Trimesh:
+    """The surface of ``mesh`` with a roughly uniform vertex density (spacing ~``cell``).
+
+    The BOP toolkit computes ADD/ADI/MSSD/MSPD over the vertices of ``models_eval``, which it
+    makes "uniformly resampled" (MeshLab's uniform resampling, then decimation): a mesh whose
+    vertices crowd where the modeller needed small triangles would weight those parts more.
+    Here: subdivide every triangle until no edge is longer than ``cell`` (long faces gain
+    vertices), then keep one vertex per ``cell``-sized grid cell, the original or subdivision
+    vertex nearest the mean of that cell's vertices (so every kept vertex lies on the input
+    surface, exactly), and re-index the faces onto the kept vertices (faces that collapse
+    are dropped). Deterministic: the same mesh gives the same arrays.
+    """
+    if not (math.isfinite(cell) and cell > 0):
+        raise ValueError(f"resample_for_eval: cell must be a positive length, got {cell!r}")
+    v, f = trimesh.remesh.subdivide_to_size(np.asarray(mesh.vertices, dtype=np.float64),
+                                            np.asarray(mesh.faces, dtype=np.int64), max_edge=cell, max_iter=64)
+    keys = np.floor(v / cell).astype(np.int64)
+    _, cell_of = np.unique(keys, axis=0, return_inverse=True)
+    cell_of = cell_of.reshape(-1)
+    n_cells = int(cell_of.max()) + 1
+    mean = np.zeros((n_cells, 3))
+    np.add.at(mean, cell_of, v)
+    mean /= np.bincount(cell_of, minlength=n_cells)[:, None]
+    d2 = ((v - mean[cell_of]) ** 2).sum(axis=1)
+    # the representative of each cell: its vertex nearest the cell mean (lowest index on ties)
+    order = np.lexsort((np.arange(len(v)), d2, cell_of))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = cell_of[order][1:] != cell_of[order][:-1]
+    rep = order[first]  # rep[c] = vertex kept for cell c (cells come out sorted)
+    faces = cell_of[f]
+    ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    faces = faces[ok]
+    if len(faces):  # one copy of each face (same three cells), first occurrence, its winding
+        _, first_of = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+        faces = faces[np.sort(first_of)]
+    # A cell whose vertex is left in no face keeps it: the evaluation uses only the points.
+    return trimesh.Trimesh(vertices=v[rep], faces=faces.reshape(-1, 3), process=False)
+
+
+def eval_asset(asset: ObjectAsset, cell_fraction: float = EVAL_CELL_FRACTION) -> ObjectAsset:
+    """The asset with its mesh resampled for evaluation (same frame, symmetries and name)."""
+    cell = asset.diameter() * float(cell_fraction)
+    return ObjectAsset(name=asset.name, mesh=resample_for_eval(asset.mesh, cell),
+                       symmetries_discrete=list(asset.symmetries_discrete),
+                       symmetries_continuous=list(asset.symmetries_continuous), source=asset.source,
+                       unit_scale=asset.unit_scale)
+
+
+def write_bop_models_eval(assets: dict[int, ObjectAsset], models_eval_dir: str | Path,
+                          cell_fraction: float = EVAL_CELL_FRACTION) -> dict[int, Path]:
+    """``models_eval/``: every model resampled by :func:`resample_for_eval` (cell =
+    ``cell_fraction`` x the model's diameter), with its own ``models_info.json`` computed from
+    the resampled vertices (as the toolkit's ``calc_model_info`` would) and the symmetries of
+    the full model. Same file format as :func:`write_bop_models`."""
+    return write_bop_models({i: eval_asset(a, cell_fraction) for i, a in assets.items()}, models_eval_dir)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..assets import write_bop_models
+from ..assets.meshio import EVAL_CELL_FRACTION, write_bop_models_eval
 from .estimate import estimate_job_seconds
 from .run import JobResult, failure_path, is_complete, run_dask, run_local
 from .index import write_index
@@ -46,13 +47,15 @@ def prepare(manifest_path: str | Path) -> Prepared:
 
 
 def write_models(manifest: Manifest, assets: dict, out_root: Path) -> None:
-    """Write every object's BOP model (mm) and models_info.json, each file replaced atomically."""
-    models = out_root / "models"
-    models.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out_root) as tmp:
-        write_bop_models(assets, tmp)
-        for f in sorted(Path(tmp).iterdir()):
-            os.replace(f, models / f.name)
+    """Write every object's BOP model (mm) and models_info.json, and the resampled evaluation
+    models (``models_eval/``, see ``assets.meshio.resample_for_eval``), each file replaced atomically."""
+    for folder, writer in (("models", write_bop_models), ("models_eval", write_bop_models_eval)):
+        models = out_root / folder
+        models.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=out_root) as tmp:
+            writer(assets, tmp)
+            for f in sorted(Path(tmp).iterdir()):
+                os.replace(f, models / f.name)
 
 
 def write_plan_record(out_root: Path, prep: Prepared) -> None:
@@ -136,6 +139,7 @@ def build(manifest_path: str | Path, out: str | Path | None = None, workers: int
         else:
             results = _run_local_with_views(out_root, todo, workers, timeout_s, retries, bar)
         bar.close()
+        write_bop_dataset_files(prep, out_root)
         write_index(out_root, prep.manifest_path, m, prep.jobs)
         shutil.rmtree(out_root / ".work", ignore_errors=True)
     results = skipped + results
@@ -190,6 +194,31 @@ def write_extra_root_files(prep: Prepared, out_root: Path) -> None:
         from ..geometry import intrinsics_from_fov
 
         write_camera_json(out_root, intrinsics_from_fov(*sc.resolution, sc.fov_deg), *sc.resolution)
+
+
+def write_bop_dataset_files(prep: Prepared, out_root: Path) -> None:
+    """After the jobs: what the BOP toolkit's scripts would derive from the finished scenes
+    (``scene_gt_coco.json`` per scene, test targets per test split) and ``dataset_info.md``."""
+    from importlib import metadata
+
+    from .. import __version__
+    from ..formats import bop_dataset
+    from ..formats.bop import DEPTH_SCALE
+    from ..spec.resolve import object_name
+
+    m = prep.manifest
+    scenes = sorted(o for j in prep.jobs if j.kind == "drop_scene" and is_complete(out_root, j) for o in j.outputs)
+    obj_ids = [o.id for o in m.objects]
+    bop_dataset.write_scene_files(out_root, scenes, obj_ids, m.name, __version__)
+    try:
+        blender = metadata.version("bpy")
+    except metadata.PackageNotFoundError:
+        blender = None
+    captures = sorted(j.outputs[0] for j in prep.jobs if j.kind == "nerf_capture" and is_complete(out_root, j))
+    text = bop_dataset.dataset_info_markdown(
+        m.name, {"nerfpose": __version__, "blender": blender}, [(o.id, object_name(o)) for o in m.objects],
+        bop_dataset.split_summary(out_root, scenes), captures, EVAL_CELL_FRACTION, DEPTH_SCALE)
+    bop_dataset.write_if_changed(out_root / "dataset_info.md", text)
 
 
 def _run_local_with_views(out_root, jobs, workers, timeout_s, retries, bar: Progress) -> list[JobResult]:

@@ -51,7 +51,7 @@ def nerf_frame_records(out_root: Path, job: Job) -> list[dict]:
     for i, fr in enumerate(t["frames"]):
         records.append({
             "object_id": t["nerfpose"]["object_id"], "capture": folder, "index": i, "split": split_of[fr["file_path"]],
-            "image": f"{folder}/{fr['file_path']}", "depth": f"{folder}/{fr['depth_file_path']}", "mask": f"{folder}/{fr['mask_path']}",
+            "image": f"{folder}/{fr['file_path']}", "depth": f"{folder}/{fr['nerfpose'].get('depth_exr', fr['depth_file_path'])}", "mask": f"{folder}/{fr['mask_path']}",
             "width": t["w"], "height": t["h"], "K": K,
             "T_world_cam": gl_to_cv(np.array(fr["transform_matrix"])).tolist(),
             "sphere": fr["nerfpose"]["sphere"],
@@ -122,11 +122,12 @@ def write_index(out_root: Path, manifest_path: Path, manifest: Manifest, jobs: l
     for rel, recs in records.values():
         _write_jsonl(out_root / rel, recs)
     text = Path(manifest_path).read_text()
-    listed = [out_root / "models"] + [out_root / o for j in complete for o in j.outputs]
+    listed = [out_root / "models", out_root / "models_eval"] + [out_root / o for j in complete for o in j.outputs]
     files = [file_entry(out_root, p) for folder in listed for p in sorted(folder.rglob("*")) if p.is_file()]
     files += [file_entry(out_root, out_root / rel) for rel, _ in records.values()]
-    if (out_root / "camera.json").is_file():
-        files.append(file_entry(out_root, out_root / "camera.json"))
+    # BOP dataset-root files (camera, dataset_info.md, test targets), so verify covers them too
+    root_files = [out_root / "camera.json", out_root / "dataset_info.md", *sorted(out_root.glob("test_targets_bop*.json"))]
+    files += [file_entry(out_root, p) for p in root_files if p.is_file()]
     index = {
         "format": "nerfpose.dataset", "version": 1,
         "versions": {"nerfpose": __version__, "blender": _package_version("bpy")},

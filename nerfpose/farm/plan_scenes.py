@@ -133,6 +133,7 @@ def plan_scene_jobs(manifest: Manifest, assets: dict[int, ObjectAsset] | None = 
             "floor": {"size_m": sc.floor.size_m, "tilt_deg": sc.floor.tilt_deg},
             "physics": asdict(sc.physics),
             "render": render,
+            "rgb_format": sc.rgb_format,  # None: by split name (formats.bop.rgb_format_for_split)
             "scenes": scenes,
         }
         jobs.append(Job(job_id, "drop_scene", tuple(spec["outputs"]), spec, spec_hash(spec), len(scenes) * sc.views_per_scene))

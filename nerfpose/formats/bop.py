@@ -4,7 +4,7 @@ Pure numpy + Pillow (no bpy). The layout is BOP's (DESIGN §4)::
 
     <root>/camera.json                       fx, fy, cx, cy, width, height, depth_scale
     <root>/models/obj_<id:06d>.ply, models_info.json      (written by assets.write_bop_models)
-    <root>/<split>/<scene:06d>/rgb/<im:06d>.png
+    <root>/<split>/<scene:06d>/rgb/<im:06d>.jpg|.png     JPEG in *_pbr splits, PNG otherwise (rgb_format_for_split)
                               depth/<im:06d>.png          uint16, value x depth_scale = mm (planar z)
                               mask/<im:06d>_<gt:06d>.png  full silhouette (occluded parts included)
                               mask_visib/<im:06d>_<gt:06d>.png   front-most-surface partition
@@ -55,13 +55,31 @@ from .bop_read import (  # re-exported: the reader of this module
 )
 
 __all__ = [
-    "BOPFormatError", "CameraInfo", "DEPTH_SCALE", "GTPose", "ImageCamera", "Scene", "ViewGroundTruth",
+    "BOPFormatError", "CameraInfo", "DEPTH_SCALE", "GTPose", "RGB_FORMATS", "rgb_format_for_split", "ImageCamera", "Scene", "ViewGroundTruth",
     "bbox_of", "camera_json", "depth_to_png_values", "gt_info_entry", "image_ids", "list_scene_ids",
     "load_json", "model_path", "pixel_centre_K", "read_camera", "read_depth", "read_mask", "read_model_points",
-    "read_models_info", "read_rgb", "read_scene", "read_scene_ground_truth", "read_split", "scene_camera_entry", "scene_dir",
+    "read_models_info", "read_rgb", "rgb_path", "read_scene", "read_scene_ground_truth", "read_split", "scene_camera_entry", "scene_dir",
     "scene_gt_entry", "T_world_cam_of", "write_camera_json", "write_depth_png", "write_json", "write_mask",
     "write_scene",
 ]
+
+#: Colour image formats of scene splits, and their file extensions.
+RGB_FORMATS = ("jpg", "png")
+
+
+def rgb_format_for_split(split: str, requested: str | None = None) -> str:
+    """The colour format of a scene split: ``requested`` if given, else by the split's name.
+
+    BOP's physically-based training renders (``train_pbr``, any ``*_pbr``) are JPEG, and the
+    toolkit's ``dataset_params`` looks for ``rgb/*.jpg`` there; its real ``test``/``val``
+    images are PNG, so every other split (``test``, ``test_*``, ``val``) defaults to PNG.
+    """
+    if requested is not None:
+        if requested not in RGB_FORMATS:
+            raise ValueError(f"scenes.rgb_format: expected one of {', '.join(RGB_FORMATS)}, got {requested!r}")
+        return requested
+    return "jpg" if split.endswith("_pbr") else "png"
+
 
 #: Depth PNG value x DEPTH_SCALE = millimetres, as in BOP's synthetic (PBR) sets: 0.1 mm steps
 #: up to 6.5535 m. Deeper surfaces are written as 0 (no depth), like missing sensor depth.
@@ -286,9 +304,14 @@ def read_mask(root: str | Path, split: str, scene_id: int, im_id: int, gt_id: in
     return np.asarray(Image.open(_image_file(folder, f"{im_id:06d}_{gt_id:06d}", (".png",))).convert("L")) > 127
 
 
+def rgb_path(root: str | Path, split: str, scene_id: int, im_id: int) -> Path:
+    """The colour image of an image id, whichever of PNG or JPEG the split holds."""
+    return _image_file(scene_dir(root, scene_id, split) / "rgb", f"{im_id:06d}", (".png", ".jpg", ".jpeg"))
+
+
 def read_rgb(root: str | Path, split: str, scene_id: int, im_id: int) -> np.ndarray:
     """(h, w, 3) uint8 colour image (PNG or JPEG)."""
-    path = _image_file(scene_dir(root, scene_id, split) / "rgb", f"{im_id:06d}", (".png", ".jpg", ".jpeg"))
+    path = rgb_path(root, split, scene_id, im_id)
     return np.asarray(Image.open(path).convert("RGB"))
 
 

@@ -147,6 +147,9 @@ class ScenesSpec:
     resolution: tuple[int, int] = (128, 128)  # width, height in pixels
     fov_deg: float = field(default=50.0, metadata={"gt": 0, "lt": 180})
     samples: int | None = field(default=None, metadata={"ge": 1})
+    # Colour images: jpg (quality 95, as BOP's PBR sets) or png; unset = by split name,
+    # jpg in *_pbr splits and png in test/val splits (formats.bop.rgb_format_for_split).
+    rgb_format: Literal["jpg", "png"] | None = None
     camera: CameraShellSpec = field(default_factory=CameraShellSpec)
     lights: SceneLightsSpec = field(default_factory=SceneLightsSpec)
     floor: FloorSpec = field(default_factory=FloorSpec)
