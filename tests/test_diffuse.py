@@ -76,3 +76,37 @@ def test_capture_shows_the_drawn_base_colour(diffuse_build):
     # the check can tell the two drawn colours apart: swapped, their ratios spread far more
     swapped = bases[1] / bases[2]
     assert swapped.max() / swapped.min() > 1.1
+
+
+def srgb(x):
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+
+
+def test_mesh_renderer_draws_the_capture_colour(diffuse_build):
+    """load_renderers gives a diffuse object its drawn colour, sRGB-encoded: its renders and the
+    Blender capture differ by one brightness factor shared by the channels."""
+    from nerfpose.pose.renderers import load_renderers
+
+    renderers = load_renderers(diffuse_build, "mesh")
+    index = json.loads((diffuse_build / "dataset.json").read_text())
+    frames = [json.loads(ln) for ln in (diffuse_build / "records" / "nerf_frames.jsonl").read_text().splitlines()]
+    for obj in index["objects"]:
+        base = np.array(obj["material"]["base_color"])
+        blender, mesh = [], []
+        for fr in (f for f in frames if f["object_id"] == obj["id"]):
+            img = np.asarray(Image.open(diffuse_build / fr["image"]).convert("RGB"), dtype=np.float64) / 255.0
+            mask = np.asarray(Image.open(diffuse_build / fr["mask"]).convert("L")) > 127
+            r = renderers[obj["id"]](np.array(fr["K"]), np.linalg.inv(np.array(fr["T_world_cam"])), fr["width"], fr["height"])
+            both = erode(mask) & erode(r["alpha"] > 0.5)
+            blender.append(img[both])
+            mesh.append(r["rgb"][both])
+        blender, mesh = np.concatenate(blender).mean(0), np.concatenate(mesh).mean(0)
+        ratio = blender / mesh
+        # Blender shows srgb(base * E) (E: the irradiance factor of the first test), the renderer
+        # srgb(base) * shade: equal up to one factor where sRGB is a power law. Allowed spread: the
+        # curve's own departure from a power law at these colours, times the 3 % of the first test.
+        E = (srgb_to_linear(blender) / base).mean()
+        law = srgb(base * E) / srgb(base)
+        assert ratio.max() / ratio.min() < 1.03 * law.max() / law.min(), (obj["shader"], blender, mesh)
+    # glass and metal keep MegaPose's uniform grey: covered in tests/test_pose_renderers.py
