@@ -18,6 +18,9 @@ def make_parser() -> argparse.ArgumentParser:
     from .nerf import cli as nerf_cli
 
     nerf_cli.add_parser(sub)
+    from .pose import cli as pose_cli
+
+    pose_cli.add_parser(sub)
     return parser
 
 

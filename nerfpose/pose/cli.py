@@ -1,0 +1,174 @@
+"""``nerfpose pose train|estimate``.
+
+``add_parser(subparsers)`` registers ``pose`` on the main parser's sub-parsers; each verb has its
+own ``add_*_parser`` and run function (train here, estimate in nerfpose/pose/estimation.py).
+
+    nerfpose pose train --dataset OUT --stage coarse|refiner --renderer mesh|nerf --out RUN
+                        [--init CKPT | --resume] [--steps N | --minutes M] [--backbone B]
+                        [--crop W H] [--batch-size B] [--lr LR] [--seed S] [--device D]
+                        [--threads T] [--nerf-root DIR] [--scenes ID ...] [--checkpoint-every N] [--quiet]
+
+Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
+unknown renderer, an existing run without --resume) is one line naming it and exit code 2, before
+anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+# torch, the datasets and the networks are imported inside the commands: registering the verbs
+# costs the main CLI nothing.
+
+
+def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentParser:
+    """Register ``pose`` and its verbs on ``subparsers`` (from ``ArgumentParser.add_subparsers()``)."""
+    p = subparsers.add_parser("pose", help="render-and-compare pose: train the coarse/refiner networks, estimate poses",
+                              description="Render-and-compare 6D pose estimation (MegaPose-style, NeRF or mesh renderer).")
+    verbs = p.add_subparsers(dest="pose_command", required=True)
+    add_train_parser(verbs)
+    from .estimation import add_estimate_parser
+
+    add_estimate_parser(verbs)
+    return p
+
+
+# -- pose train ---------------------------------------------------------------------------------
+
+
+def add_train_parser(verbs) -> None:
+    p = verbs.add_parser(
+        "train", help="train the coarse or refiner network on a dataset's BOP scenes",
+        description="Train (or, with --init, fine-tune) a pose network on the object instances of a split of "
+                    "the dataset's BOP scenes, rendering its inputs with the mesh or NeRF renderer. RUN/ gets "
+                    "checkpoint.pt, config.json and summary.json; --resume continues a run exactly.")
+    p.add_argument("--dataset", required=True, metavar="OUT", help="dataset root (dataset.json, models/, <split>/)")
+    p.add_argument("--split", default="train_pbr", help="split of the training scenes (default train_pbr)")
+    p.add_argument("--stage", required=True, help="coarse | refiner")
+    p.add_argument("--renderer", required=True, help="mesh | nerf: what renders the network's inputs")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder (checkpoint.pt, config.json, summary.json)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--init", default=None, metavar="CKPT", help="start from the weights of this run (same stage; new optimizer, step 0)")
+    g.add_argument("--resume", action="store_true", help="continue RUN/checkpoint.pt exactly (its config; --steps/--minutes extend it)")
+    p.add_argument("--steps", type=int, default=None, help="total optimisation steps (default 1000 unless --minutes)")
+    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget of training, minutes")
+    p.add_argument("--backbone", default=None, help="resnet34 (default) | resnet18 | narrow")
+    p.add_argument("--crop", type=int, nargs=2, default=None, metavar=("W", "H"), help="crop size (default 64 48)")
+    p.add_argument("--batch-size", type=int, default=None, help="object samples per step (default 16)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate after warm-up (default 1e-4)")
+    p.add_argument("--warmup-steps", type=int, default=None, help="linear warm-up steps (default 100)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    p.add_argument("--device", default=None, help="auto | cpu | cuda[:N] (default auto)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default OUT/nerf)")
+    p.add_argument("--scenes", type=int, nargs="+", default=None, metavar="ID", help="train on these scene ids only")
+    p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
+    p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_train_cli)
+
+
+def _error(msg: str) -> int:
+    print(f"nerfpose pose train: error: {' '.join(str(msg).split())}", file=sys.stderr)
+    return 2
+
+
+def train_config_from_args(args):
+    """The TrainConfig an invocation asks for (defaults where an option is not given)."""
+    from .training import TrainConfig
+
+    cfg = TrainConfig(dataset=str(args.dataset), split=args.split, stage=args.stage, renderer=args.renderer,
+                      nerf_root=args.nerf_root, scene_ids=args.scenes)
+    overrides = {"backbone": args.backbone, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
+                 "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
+                 "checkpoint_every": args.checkpoint_every,
+                 "crop_size": tuple(args.crop) if args.crop else None}
+    for k, v in overrides.items():
+        if v is not None:
+            setattr(cfg, k, v)
+    if args.no_augment:
+        cfg.augment = False
+    if args.steps is not None or args.minutes is not None:
+        cfg.steps, cfg.minutes = args.steps, args.minutes
+    return cfg
+
+
+def prepare_training(args):
+    """Every check and every load, before anything is written: (trainer, run folder, resume file)."""
+    from .checkpoint import CHECKPOINT_NAME, load_pose_checkpoint, read_pose_payload
+    from .errors import PoseInputError
+    from .renderers import load_renderers
+    from .samples import PoseObjectSamples
+    from .training import PoseTrainer, TrainConfig
+
+    run = Path(args.out)
+    ckpt = run / CHECKPOINT_NAME
+    if args.resume:
+        if not ckpt.is_file():
+            raise PoseInputError(f"--resume: {ckpt} does not exist (nothing to resume)")
+        saved = read_pose_payload(ckpt)
+        cfg = TrainConfig.from_dict(saved["train_config"])
+        if cfg.stage != args.stage:
+            raise PoseInputError(f"--resume: {ckpt} is a {cfg.stage} run, --stage says {args.stage}")
+        if cfg.renderer != args.renderer:
+            raise PoseInputError(f"--resume: {ckpt} was rendered with {cfg.renderer}, --renderer says {args.renderer}")
+        if args.steps is not None or args.minutes is not None:
+            cfg.steps, cfg.minutes = args.steps, args.minutes
+        if args.device is not None:
+            cfg.device = args.device
+        if args.threads is not None:
+            cfg.threads = args.threads
+    else:
+        if ckpt.exists():
+            raise PoseInputError(f"--out {run}: already holds {CHECKPOINT_NAME} (pass --resume to continue it, or another --out)")
+        cfg = train_config_from_args(args)
+    cfg.validate()
+    network = None
+    if args.init:
+        try:
+            init = load_pose_checkpoint(args.init, device="cpu", head=cfg.stage)
+        except PoseInputError as exc:
+            raise PoseInputError(f"--init {exc}") from None
+        init_backbone = init.network.config["backbone"]
+        if args.backbone is not None and args.backbone != init_backbone:
+            raise PoseInputError(f"--init {args.init}: a {init_backbone} network, --backbone says {args.backbone}")
+        cfg.backbone = init_backbone
+        network = init.network.train()
+    samples = PoseObjectSamples(cfg.dataset, split=cfg.split, min_visib_fract=cfg.min_visib_fract,
+                                min_box_px=cfg.min_box_px, n_points=cfg.n_points, scene_ids=cfg.scene_ids,
+                                seed=cfg.seed)
+    renderers = load_renderers(cfg.dataset, cfg.renderer, obj_ids=samples.obj_ids, nerf_root=cfg.nerf_root,
+                               device=cfg.device)
+    trainer = PoseTrainer(cfg, samples, renderers, network=network,
+                          init_from=str(Path(args.init).resolve()) if args.init else None)
+    if args.resume:
+        trainer.load_resume(ckpt)
+    return trainer, run
+
+
+def run_train_cli(args) -> int:
+    """``nerfpose pose train``: 0 on success, 2 with one line naming the bad input."""
+    from ..data.index import DatasetError
+    from .errors import PoseInputError
+
+    try:
+        trainer, run = prepare_training(args)
+    except (PoseInputError, DatasetError) as exc:
+        return _error(exc)
+    cfg = trainer.cfg
+    if not args.quiet:
+        d = trainer.samples.describe()
+        start = f"from step {trainer.step}" if args.resume else (f"from {args.init}" if args.init else "from scratch")
+        print(f"pose train: {cfg.stage} ({cfg.backbone}, crop {cfg.crop_size[0]}x{cfg.crop_size[1]}, batch {cfg.batch_size}) "
+              f"with the {cfg.renderer} renderer on {trainer.device}, {start}: {d['n_samples']} object samples in "
+              f"{d['n_images']} images of {cfg.split} (objects {d['obj_ids']}); checkpoints in {run}")
+    summary = trainer.train(out_dir=run, progress=not args.quiet)
+    (run / "summary.json").write_text(json.dumps({**summary, "device": str(trainer.device)}, indent=2) + "\n")
+    if not args.quiet:
+        print(f"done: step {summary['steps']}, {summary['s_per_step']:.3f} s per step (render {summary['render_s_per_step']:.3f}, "
+              f"network {summary['network_s_per_step']:.3f}, other {summary['other_s_per_step']:.3f}); "
+              f"last loss {summary['last_loss']}; checkpoint {run / 'checkpoint.pt'}")
+    return 0

@@ -1,0 +1,532 @@
+"""Training the coarse and refiner networks (MegaPose's recipe, the paper's fine-tuning numbers).
+
+One step takes ``batch_size`` object samples (``samples.PoseObjectSamples``), augments their
+images (``augment``), and:
+
+* refiner: perturbs each ground-truth pose (MegaPose's ``add_noise``: rotation noise per Euler
+  axis in the object frame, std ``rot_noise_deg`` = 15 deg; image-plane translation std
+  ``xy_noise_m`` = 1 cm; depth as a ratio, ``z *= exp(N(0, depth_noise))`` with 0.05 — our objects
+  sit 0.2-0.6 m away, where MegaPose's 5 cm would be 10-25 % of the depth), then runs
+  ``refiner_iterations`` = 3 render-and-compare iterations. Each iteration's crop camera is built
+  from the box of the current estimate's projected model points (as at inference), the render is
+  made at that camera, the loss (disentangled point matching, min over symmetries) is scored on the
+  update, and the updated pose is detached before the next iteration. The loss is the mean over
+  iterations.
+* coarse: ``n_hypotheses`` = 5 rotations per sample with exactly one positive: the ground truth
+  rotated by a small noise (std ``positive_rot_noise_deg`` = 10 deg per axis); the others drawn
+  from the 104 coarse rotations at least ``negative_min_angle_deg`` = 45 deg (geodesic, min over
+  the object's symmetries) from the truth. Every hypothesis's translation is box-fitted to the
+  sample's visible box (``hypotheses.initial_poses``), the crop camera comes from that box, so the
+  network sees what it sees at inference. Loss: binary cross-entropy.
+
+Adam, lr 1e-4 with a linear warm-up over ``warmup_steps``. Renders of one object in a batch go
+to its renderer in one ``render_batch`` call. A render cache keyed by (object, pose, crop camera)
+serves repeated coarse negatives (the same sample, hypothesis and box give the same render every
+epoch); refiner inputs are freshly perturbed every time and never repeat, so it is off there.
+
+Exact resume: a checkpoint stores the weights, Adam's state, the numpy generator (perturbations,
+sampling), the torch generator (augmentation), the epoch permutation and position in it, and the
+elapsed time; continuing from it gives the same losses as never stopping.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .augment import AugmentConfig, augment_images
+from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device, save_pose_checkpoint
+from .crops import crop_cameras, crop_images, project_boxes
+from .errors import PoseInputError
+from .hypotheses import coarse_rotations, initial_poses
+from .losses import coarse_loss, refiner_loss, symmetric_point_distance
+from .networks import BACKBONES, PoseNetwork
+from .samples import ObjectSample, PoseObjectSamples
+from .update import apply_refiner_update
+
+STAGES = ("coarse", "refiner")
+RENDERERS = ("mesh", "nerf")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a pose training run depends on (saved in the checkpoint and config.json)."""
+
+    dataset: str = ""
+    split: str = "train_pbr"
+    stage: str = "refiner"                      # coarse | refiner
+    renderer: str = "mesh"                      # mesh | nerf
+    nerf_root: str | None = None                # default DATASET/nerf
+    scene_ids: list[int] | None = None          # restrict to these scenes (None = all)
+    backbone: str = "resnet34"                  # resnet34 | resnet18 | narrow
+    crop_size: tuple[int, int] = (64, 48)       # (width, height); MegaPose: 320 x 240
+    crop_scale: float = 1.4                     # box growth of the crop camera
+    batch_size: int = 16
+    lr: float = 1e-4
+    warmup_steps: int = 100                     # linear warm-up from lr / warmup_steps to lr
+    steps: int | None = 1000
+    minutes: float | None = None                # wall-clock budget instead of (or as well as) steps
+    seed: int = 0
+    device: str = "auto"
+    threads: int | None = None                  # torch CPU threads (None = torch's default)
+    # refiner
+    refiner_iterations: int = 3
+    rot_noise_deg: float = 15.0                 # std per Euler axis, object frame (MegaPose)
+    xy_noise_m: float = 0.01                    # std of x and y in the camera frame (MegaPose)
+    depth_noise: float = 0.05                   # std of log(z ratio)
+    # coarse
+    n_hypotheses: int = 5
+    positive_rot_noise_deg: float = 10.0
+    negative_min_angle_deg: float = 45.0
+    # samples
+    min_visib_fract: float = 0.1
+    min_box_px: float = 4.0
+    n_points: int = 500
+    # bookkeeping
+    checkpoint_every: int = 100
+    render_cache_mb: float = 256.0              # 0 disables the render cache
+    augment: bool = True
+    augmentation: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def validate(self) -> None:
+        if self.stage not in STAGES:
+            raise PoseInputError(f"--stage {self.stage!r}: expected one of {STAGES}")
+        if self.renderer not in RENDERERS:
+            raise PoseInputError(f"--renderer {self.renderer!r}: expected one of {RENDERERS}")
+        if self.backbone not in BACKBONES:
+            raise PoseInputError(f"--backbone {self.backbone!r}: expected one of {BACKBONES}")
+        w, h = self.crop_size
+        if w < 16 or h < 16:
+            raise PoseInputError(f"--crop {w} {h}: expected at least 16 x 16 pixels")
+        if self.batch_size < 1:
+            raise PoseInputError(f"--batch-size {self.batch_size}: expected >= 1")
+        if self.steps is None and self.minutes is None:
+            raise PoseInputError("--steps or --minutes: one is needed")
+        if self.steps is not None and self.steps < 0:
+            raise PoseInputError(f"--steps {self.steps}: expected >= 0")
+        if self.minutes is not None and self.minutes <= 0:
+            raise PoseInputError(f"--minutes {self.minutes}: expected > 0")
+        if self.n_hypotheses < 2:
+            raise PoseInputError(f"n_hypotheses {self.n_hypotheses}: expected >= 2 (one positive, negatives)")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["crop_size"] = list(self.crop_size)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        aug = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in (d.pop("augmentation", None) or {}).items()})
+        names = {f.name for f in dataclasses.fields(cls)}
+        kw = {k: v for k, v in d.items() if k in names}
+        if "crop_size" in kw:
+            kw["crop_size"] = tuple(int(v) for v in kw["crop_size"])
+        return cls(**kw, augmentation=aug)
+
+
+# -- geometry helpers -------------------------------------------------------------------------
+
+
+def euler_xyz_matrices(angles_rad: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations Rx(a) Ry(b) Rz(c) for angles (N, 3) (MegaPose's euler2mat 'sxyz')."""
+    a, b, c = angles_rad[:, 0], angles_rad[:, 1], angles_rad[:, 2]
+    one, zero = np.ones_like(a), np.zeros_like(a)
+    Rx = np.stack([one, zero, zero, zero, np.cos(a), -np.sin(a), zero, np.sin(a), np.cos(a)], -1).reshape(-1, 3, 3)
+    Ry = np.stack([np.cos(b), zero, np.sin(b), zero, one, zero, -np.sin(b), zero, np.cos(b)], -1).reshape(-1, 3, 3)
+    Rz = np.stack([np.cos(c), -np.sin(c), zero, np.sin(c), np.cos(c), zero, zero, zero, one], -1).reshape(-1, 3, 3)
+    # 'sxyz' static axes: x first, then y, then z -> R = Rz Ry Rx
+    return Rz @ Ry @ Rx
+
+
+def perturb_poses(T: np.ndarray, rng: np.random.Generator, rot_deg: float, xy_m: float, depth_ratio: float) -> np.ndarray:
+    """Ground-truth poses (B, 4, 4) with MegaPose-style noise (see the module docstring)."""
+    B = len(T)
+    out = T.copy()
+    R_noise = euler_xyz_matrices(np.deg2rad(rng.normal(0.0, rot_deg, size=(B, 3))))
+    out[:, :3, :3] = T[:, :3, :3] @ R_noise
+    out[:, :2, 3] += rng.normal(0.0, xy_m, size=(B, 2))
+    out[:, 2, 3] *= np.exp(rng.normal(0.0, depth_ratio, size=B))
+    return out
+
+
+def rotation_angles_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Geodesic angles (N, M) in degrees between rotations R_a (N, 3, 3) and R_b (M, 3, 3)."""
+    tr = np.einsum("nij,mij->nm", R_a, R_b)
+    return np.rad2deg(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def safe_project_boxes(K: np.ndarray, T: np.ndarray, points: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """project_boxes per sample; a pose whose points reach behind the camera (a wild early update)
+    keeps its ``fallback`` box instead of stopping the run."""
+    try:
+        return project_boxes(K, T, points)
+    except ValueError:
+        pass
+    out = np.array(fallback, dtype=np.float64, copy=True)
+    for b in range(len(T)):
+        try:
+            out[b] = project_boxes(K[b], T[b:b + 1], points)[0]
+        except ValueError:
+            pass
+    return out
+
+
+# -- rendering ---------------------------------------------------------------------------------
+
+
+class RenderCache:
+    """Renders keyed by (object, pose, crop camera, size), both quantised to float32, LRU-bounded."""
+
+    def __init__(self, max_mb: float):
+        self.max_bytes = int(max_mb * 2 ** 20)
+        self.bytes = 0
+        self.store: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self.hits = self.misses = 0
+
+    @staticmethod
+    def key(obj_id: int, K: np.ndarray, T: np.ndarray, w: int, h: int) -> bytes:
+        return (np.array([obj_id, w, h], np.int64).tobytes() + K.astype(np.float32).tobytes()
+                + T[:3].astype(np.float32).tobytes())
+
+    def get(self, k: bytes):
+        v = self.store.get(k)
+        if v is None:
+            self.misses += 1
+            return None
+        self.hits += 1
+        self.store.move_to_end(k)
+        return v
+
+    def put(self, k: bytes, v: np.ndarray) -> None:
+        if self.max_bytes <= 0 or k in self.store:
+            return
+        self.store[k] = v
+        self.bytes += v.nbytes
+        while self.bytes > self.max_bytes and self.store:
+            _, old = self.store.popitem(last=False)
+            self.bytes -= old.nbytes
+
+
+def render_crops(renderers: dict, obj_ids: list[int], K_crop: np.ndarray, T: np.ndarray, w: int, h: int,
+                 cache: RenderCache | None = None) -> np.ndarray:
+    """(B, h, w, 3) float32 renders: one render_batch call per object for the views not cached."""
+    B = len(obj_ids)
+    rgb = np.zeros((B, h, w, 3), np.float32)
+    todo: dict[int, list[int]] = {}
+    keys: list[bytes | None] = [None] * B
+    for b, oid in enumerate(obj_ids):
+        if cache is not None:
+            keys[b] = cache.key(oid, K_crop[b], T[b], w, h)
+            hit = cache.get(keys[b])
+            if hit is not None:
+                rgb[b] = hit
+                continue
+        todo.setdefault(oid, []).append(b)
+    for oid, idx in todo.items():
+        out = renderers[oid].render_batch(K_crop[idx], T[idx], w, h)
+        r = np.asarray(out["rgb"], dtype=np.float32)
+        rgb[idx] = r
+        if cache is not None:
+            for j, b in enumerate(idx):
+                cache.put(keys[b], r[j].copy())
+    return rgb
+
+
+def to_chw(rgb: np.ndarray, device: torch.device) -> torch.Tensor:
+    return torch.from_numpy(rgb).permute(0, 3, 1, 2).contiguous().to(device)
+
+
+# -- the trainer -------------------------------------------------------------------------------
+
+
+class PoseTrainer:
+    """Trains one PoseNetwork (``cfg.stage``) on ``samples`` with ``renderers`` ({obj id: renderer})."""
+
+    def __init__(self, cfg: TrainConfig, samples: PoseObjectSamples, renderers: dict, network: PoseNetwork | None = None,
+                 init_from: str | None = None):
+        cfg.validate()
+        self.cfg = cfg
+        self.samples = samples
+        self.renderers = renderers
+        self.device = resolve_device(cfg.device)
+        if cfg.threads:
+            torch.set_num_threads(int(cfg.threads))
+        torch.manual_seed(cfg.seed)  # the network's initial weights
+        self.network = (network or PoseNetwork(cfg.stage, cfg.backbone, render_channels=3)).to(self.device)
+        self.init_from = init_from
+        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=cfg.lr)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.aug_gen = torch.Generator().manual_seed(cfg.seed + 1)
+        self.step = 0
+        self.epoch = 0
+        self.perm = self.rng.permutation(len(samples))
+        self.pos = 0
+        self.elapsed = 0.0
+        self.cache = RenderCache(cfg.render_cache_mb) if (cfg.stage == "coarse" and cfg.render_cache_mb > 0) else None
+        self.rotations = coarse_rotations()
+        self.history: list[dict] = []
+
+    # sampling ---------------------------------------------------------------------------------
+    def next_indices(self) -> list[int]:
+        """The next batch of sample indices: epochs of random permutations, wrapping mid-batch."""
+        out = []
+        while len(out) < self.cfg.batch_size:
+            if self.pos >= len(self.perm):
+                self.epoch += 1
+                self.perm = self.rng.permutation(len(self.samples))
+                self.pos = 0
+            take = min(self.cfg.batch_size - len(out), len(self.perm) - self.pos)
+            out.extend(int(i) for i in self.perm[self.pos:self.pos + take])
+            self.pos += take
+        return out
+
+    def lr_at(self, step: int) -> float:
+        return self.cfg.lr * min(1.0, (step + 1) / max(1, self.cfg.warmup_steps))
+
+    # inputs -----------------------------------------------------------------------------------
+    def batch_inputs(self, idx: list[int], augment: bool) -> dict:
+        items = [self.samples[i] for i in idx]
+        images = torch.stack([self.samples.image(s.image) for s in items])
+        if augment:
+            images = augment_images(images, self.aug_gen, self.cfg.augmentation)
+        obj_ids = [s.obj_id for s in items]
+        return {
+            "items": items, "images": images, "obj_ids": obj_ids,
+            "K": np.stack([s.K for s in items]),
+            "T_gt": np.stack([s.T_cam_obj for s in items]),
+            "boxes": np.stack([s.box for s in items]),
+            "points": np.stack([self.samples.points[o] for o in obj_ids]),
+            "syms": self.samples.stacked_symmetries(obj_ids),
+        }
+
+    def observed_crops(self, images: torch.Tensor, K: np.ndarray, K_crop: np.ndarray) -> torch.Tensor:
+        w, h = self.cfg.crop_size
+        return crop_images(images, K, K_crop, w, h).to(self.device)
+
+    # refiner ----------------------------------------------------------------------------------
+    def refine(self, batch: dict, T_start: np.ndarray, timer: dict, with_loss: bool = True):
+        """``refiner_iterations`` render-and-compare updates from T_start; returns (mean loss or None, T_final)."""
+        cfg, dev = self.cfg, self.device
+        w, h = cfg.crop_size
+        K = batch["K"]
+        pts_np = batch["points"]
+        pts = torch.as_tensor(pts_np, dtype=torch.float64, device=dev)
+        T_gt = torch.as_tensor(batch["T_gt"], dtype=torch.float64, device=dev)
+        syms = torch.as_tensor(batch["syms"], dtype=torch.float64, device=dev)
+        T = T_start.copy()
+        prev_boxes = batch["boxes"]
+        losses = []
+        for _ in range(cfg.refiner_iterations):
+            t0 = time.perf_counter()
+            boxes = np.stack([safe_project_boxes(K[b:b + 1], T[b:b + 1], pts_np[b], prev_boxes[b:b + 1])[0]
+                              for b in range(len(T))])
+            prev_boxes = boxes
+            K_crop = crop_cameras(K, boxes, w, h, cfg.crop_scale)
+            obs = self.observed_crops(batch["images"], K, K_crop)
+            t1 = time.perf_counter()
+            rend = to_chw(render_crops(self.renderers, batch["obj_ids"], K_crop, T, w, h, self.cache), dev)
+            t2 = time.perf_counter()
+            out = self.network(obs, rend)
+            T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
+            K_crop_t = torch.as_tensor(K_crop, dtype=torch.float64, device=dev)
+            if with_loss:
+                losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms))
+            T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
+            t3 = time.perf_counter()
+            timer["other"] += t1 - t0
+            timer["render"] += t2 - t1
+            timer["network"] += t3 - t2
+        return (torch.stack(losses).mean() if with_loss else None), T
+
+    def refiner_loss_for(self, idx: list[int], timer: dict) -> torch.Tensor:
+        batch = self.batch_inputs(idx, self.cfg.augment)
+        T0 = perturb_poses(batch["T_gt"], self.rng, self.cfg.rot_noise_deg, self.cfg.xy_noise_m, self.cfg.depth_noise)
+        loss, _ = self.refine(batch, T0, timer)
+        return loss
+
+    # coarse -----------------------------------------------------------------------------------
+    def coarse_hypotheses(self, item: ObjectSample) -> tuple[np.ndarray, np.ndarray, list]:
+        """(n, 4, 4) box-fitted hypotheses, (n,) labels with one 1, and cache ids per hypothesis."""
+        cfg = self.cfg
+        R_gt = item.T_cam_obj[:3, :3]
+        R_pos = R_gt @ euler_xyz_matrices(np.deg2rad(self.rng.normal(0.0, cfg.positive_rot_noise_deg, size=(1, 3))))[0]
+        syms = self.samples.symmetries[item.obj_id]
+        # angle of every coarse rotation to every symmetric copy of the truth (R_gt S_R)
+        ang = rotation_angles_deg(self.rotations, R_gt[None] @ syms[:, :3, :3]).min(axis=1)
+        far = np.nonzero(ang >= cfg.negative_min_angle_deg)[0]
+        n_neg = cfg.n_hypotheses - 1
+        neg = self.rng.choice(far, n_neg, replace=len(far) < n_neg)
+        order = self.rng.permutation(cfg.n_hypotheses)  # where the positive lands
+        Rs = np.concatenate([R_pos[None], self.rotations[neg]])[order]
+        labels = (order == 0).astype(np.float32)
+        T = initial_poses(Rs, item.K, item.box, self.samples.points[item.obj_id])
+        return T, labels, Rs
+
+    def coarse_logits(self, batch: dict, timer: dict):
+        cfg, dev = self.cfg, self.device
+        w, h = cfg.crop_size
+        n = cfg.n_hypotheses
+        t0 = time.perf_counter()
+        Ts, labels = [], []
+        for item in batch["items"]:
+            T, lab, _ = self.coarse_hypotheses(item)
+            Ts.append(T)
+            labels.append(lab)
+        T = np.concatenate(Ts)
+        K_crop = crop_cameras(batch["K"], batch["boxes"], w, h, cfg.crop_scale)
+        obs = self.observed_crops(batch["images"], batch["K"], K_crop).repeat_interleave(n, dim=0)
+        obj_rep = [o for o in batch["obj_ids"] for _ in range(n)]
+        t1 = time.perf_counter()
+        rend = to_chw(render_crops(self.renderers, obj_rep, np.repeat(K_crop, n, axis=0), T, w, h, self.cache), dev)
+        t2 = time.perf_counter()
+        logits = self.network(obs, rend)
+        t3 = time.perf_counter()
+        timer["other"] += t1 - t0
+        timer["render"] += t2 - t1
+        timer["network"] += t3 - t2
+        return logits, torch.as_tensor(np.concatenate(labels), device=dev)
+
+    def coarse_loss_for(self, idx: list[int], timer: dict) -> torch.Tensor:
+        logits, labels = self.coarse_logits(self.batch_inputs(idx, self.cfg.augment), timer)
+        return coarse_loss(logits, labels)
+
+    # one optimisation step --------------------------------------------------------------------
+    def train_step(self, idx: list[int] | None = None) -> dict:
+        """One step on ``idx`` (default: the sampler's next batch). Returns loss and timings."""
+        self.network.train()
+        idx = self.next_indices() if idx is None else idx
+        for g in self.optimizer.param_groups:
+            g["lr"] = self.lr_at(self.step)
+        timer = {"render": 0.0, "network": 0.0, "other": 0.0}
+        t_start = time.perf_counter()
+        loss = (self.refiner_loss_for if self.cfg.stage == "refiner" else self.coarse_loss_for)(idx, timer)
+        t0 = time.perf_counter()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        timer["network"] += time.perf_counter() - t0
+        total = time.perf_counter() - t_start
+        self.step += 1
+        self.elapsed += total
+        rec = {"step": self.step, "loss": float(loss.detach()), "seconds": total, **timer}
+        self.history.append(rec)
+        return rec
+
+    def done(self) -> bool:
+        cfg = self.cfg
+        if cfg.steps is not None and self.step >= cfg.steps:
+            return True
+        return cfg.minutes is not None and self.elapsed >= cfg.minutes * 60.0
+
+    def train(self, out_dir: str | Path | None = None, progress: bool = True) -> dict:
+        """Steps until ``steps`` or ``minutes``; checkpoints every ``checkpoint_every`` and at the end."""
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        total = cfg.steps if cfg.steps is not None else None
+        bar = tqdm(total=total, initial=self.step, disable=not progress, unit="step", dynamic_ncols=True,
+                   desc=f"pose {cfg.stage} ({cfg.renderer})")
+        sums = {"render": 0.0, "network": 0.0, "other": 0.0, "seconds": 0.0}
+        n = 0
+        while not self.done():
+            rec = self.train_step()
+            n += 1
+            for k in sums:
+                sums[k] += rec[k]
+            bar.update(1)
+            bar.set_postfix(loss=f"{rec['loss']:.4g}", render=f"{rec['render']:.2f}s", net=f"{rec['network']:.2f}s")
+            if out_dir is not None and cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0:
+                self.save(out_dir)
+        bar.close()
+        if out_dir is not None:
+            self.save(out_dir)
+        return self.summary(sums, n)
+
+    def summary(self, sums: dict, n: int) -> dict:
+        per = {k: (v / n if n else 0.0) for k, v in sums.items()}
+        out = {"steps": self.step, "steps_this_run": n, "elapsed_s": self.elapsed,
+               "s_per_step": per["seconds"], "render_s_per_step": per["render"],
+               "network_s_per_step": per["network"], "other_s_per_step": per["other"],
+               "last_loss": self.history[-1]["loss"] if self.history else None}
+        if self.cache is not None:
+            out["render_cache"] = {"hits": self.cache.hits, "misses": self.cache.misses, "mb": self.cache.bytes / 2 ** 20}
+        return out
+
+    # checkpoints ------------------------------------------------------------------------------
+    def resume_state(self) -> dict:
+        return {
+            "numpy_rng": json.dumps(self.rng.bit_generator.state),
+            "augment_rng": self.aug_gen.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "epoch": self.epoch, "pos": self.pos,
+            "perm": torch.as_tensor(self.perm, dtype=torch.int64),
+            "elapsed": self.elapsed,
+        }
+
+    def save(self, out_dir: str | Path) -> Path:
+        extra = {"dataset": self.samples.describe(), "resume": self.resume_state(),
+                 "init_from": self.init_from, "history_tail": self.history[-20:]}
+        return save_pose_checkpoint(out_dir, self.network, self.optimizer, self.step, self.cfg.to_dict(), extra)
+
+    def load_resume(self, path: str | Path) -> None:
+        """Continue exactly where the checkpoint stopped (weights, Adam, generators, sampler)."""
+        payload = read_pose_payload(path)
+        self.network.load_state_dict(payload["network"])
+        self.optimizer.load_state_dict(payload["optimizer"])
+        st = payload["extra"]["resume"]
+        self.rng.bit_generator.state = json.loads(st["numpy_rng"])
+        self.aug_gen.set_state(st["augment_rng"])
+        torch.set_rng_state(st["torch_rng"])
+        self.epoch, self.pos = int(st["epoch"]), int(st["pos"])
+        self.perm = st["perm"].numpy().copy()
+        self.elapsed = float(st["elapsed"])
+        self.step = int(payload["step"])
+
+
+def init_network(path: str | Path, stage: str) -> PoseNetwork:
+    """The weights of an earlier run for fine-tuning (``--init``): a checkpoint of the same stage."""
+    return load_pose_checkpoint(path, device="cpu", head=stage).network.train()
+
+
+# -- evaluation used by tests and the benchmark -------------------------------------------------
+
+
+@torch.no_grad()
+def refiner_point_error(trainer: PoseTrainer, idx: list[int], n_draws: int = 4, seed: int = 1234,
+                        iterations: int | None = None) -> tuple[float, float]:
+    """Mean symmetric point distance (mean L1 over model points, metres) of perturbed ground-truth
+    poses before and after refinement by ``trainer.network``, over ``n_draws`` perturbations of each
+    sample in ``idx`` (no augmentation; the trainer's generators are not touched)."""
+    net = trainer.network
+    was_training = net.training
+    net.eval()
+    rng = np.random.default_rng(seed)
+    cfg = trainer.cfg
+    before, after = [], []
+    saved_iters = cfg.refiner_iterations
+    if iterations is not None:
+        cfg.refiner_iterations = iterations
+    try:
+        for _ in range(n_draws):
+            batch = trainer.batch_inputs(idx, augment=False)
+            T0 = perturb_poses(batch["T_gt"], rng, cfg.rot_noise_deg, cfg.xy_noise_m, cfg.depth_noise)
+            _, T1 = trainer.refine(batch, T0, {"render": 0.0, "network": 0.0, "other": 0.0}, with_loss=False)
+            T_gt = torch.as_tensor(batch["T_gt"], dtype=torch.float64)
+            pts = torch.as_tensor(batch["points"], dtype=torch.float64)
+            syms = torch.as_tensor(batch["syms"], dtype=torch.float64)
+            for T, acc in ((T0, before), (T1, after)):
+                Tt = torch.as_tensor(T, dtype=torch.float64)
+                acc.append(symmetric_point_distance(Tt[:, :3, :3], Tt[:, :3, 3], T_gt, pts, syms).numpy())
+    finally:
+        cfg.refiner_iterations = saved_iters
+        net.train(was_training)
+    return float(np.concatenate(before).mean()), float(np.concatenate(after).mean())
