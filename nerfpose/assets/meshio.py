@@ -408,7 +408,10 @@ def resample_for_eval(mesh: trimesh.Trimesh, cell: float) -> trimesh.Trimesh:
     v, f = trimesh.remesh.subdivide_to_size(np.asarray(mesh.vertices, dtype=np.float64),
                                             np.asarray(mesh.faces, dtype=np.int64), max_edge=cell, max_iter=64)
     keys = np.floor(v / cell).astype(np.int64)
-    _, cell_of = np.unique(keys, axis=0, return_inverse=True)
+    keys -= keys.min(axis=0)
+    # one integer per cell, in the same (x, y, z) lexicographic order as np.unique(axis=0), but fast
+    lin = np.ravel_multi_index(keys.T, tuple(int(k) + 1 for k in keys.max(axis=0)))
+    _, cell_of = np.unique(lin, return_inverse=True)
     cell_of = cell_of.reshape(-1)
     n_cells = int(cell_of.max()) + 1
     mean = np.zeros((n_cells, 3))
@@ -424,7 +427,8 @@ def resample_for_eval(mesh: trimesh.Trimesh, cell: float) -> trimesh.Trimesh:
     ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     faces = faces[ok]
     if len(faces):  # one copy of each face (same three cells), first occurrence, its winding
-        _, first_of = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+        fs = np.sort(faces, axis=1)
+        _, first_of = np.unique((fs[:, 0] * n_cells + fs[:, 1]) * n_cells + fs[:, 2], return_index=True)
         faces = faces[np.sort(first_of)]
     # A cell whose vertex is left in no face keeps it: the evaluation uses only the points.
     return trimesh.Trimesh(vertices=v[rep], faces=faces.reshape(-1, 3), process=False)
