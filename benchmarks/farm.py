@@ -20,7 +20,7 @@ sys.path.insert(0, str(REPO))
 
 from nerfpose.farm.build import build, prepare  # noqa: E402
 from nerfpose.farm.run import run_dask, run_local  # noqa: E402
-from nerfpose.farm.plan import Job, spec_hash  # noqa: E402
+from nerfpose.farm.jobs import Job, spec_hash  # noqa: E402
 
 
 def noop_jobs(n: int, tag: str) -> list[Job]:

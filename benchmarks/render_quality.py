@@ -66,7 +66,7 @@ def render(manifest_path: Path, settings: dict, out: Path, cache: Path | None) -
     job = plan(manifest, assets)[0]
     # Only the first sphere's view is kept: the rig has one view per sphere.
     spec = {**job.spec, "views": job.spec["views"][:1], "splits": {"train": [0], "val": [], "test": []}}
-    from nerfpose.farm.plan import Job, spec_hash
+    from nerfpose.farm.jobs import Job, spec_hash
 
     job = Job(job.job_id, job.kind, job.outputs, spec, spec_hash(spec), 1)
     key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]

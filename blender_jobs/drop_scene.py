@@ -298,7 +298,7 @@ def _pose(T: np.ndarray) -> list[list[float]]:
 def write_scene_record(spec: dict, scene_spec: dict, folder: Path, result: DropResult, T_world_obj, views, rejected: int,
                        T_world_floor: np.ndarray, device: str, overlay_view: int) -> None:
     """``nerfpose_scene.json``: our extras beside the BOP files (BOP tools ignore the file)."""
-    from nerfpose.farm.plan import spec_hash
+    from nerfpose.farm.jobs import spec_hash
 
     sim = result.sim
     kept = []

@@ -73,6 +73,8 @@ def test_transforms_json_fields_and_rig(smoke_build):
             assert key in extra
         radii = extra["radii_m"]
         assert len(radii) == 3
+        box = extra["tight_box"]
+        centre = 0.5 * (np.array(box["min"]) + np.array(box["max"]))  # the rig's centre (plan_capture)
         spheres_seen = set()
         for fr in t["frames"]:
             for key in FRAME_KEYS:
@@ -80,13 +82,13 @@ def test_transforms_json_fields_and_rig(smoke_build):
             for key in ("file_path", "depth_file_path", "mask_path"):
                 assert (cap / fr[key]).is_file() and "." in fr[key].rsplit("/", 1)[-1]
             T = np.array(fr["transform_matrix"])
-            R, c = T[:3, :3], T[:3, 3]
+            R, c = T[:3, :3], T[:3, 3] - centre
             np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
             assert np.linalg.det(R) == pytest.approx(1.0)
             s = fr["nerfpose"]["sphere"]
             spheres_seen.add(s)
             assert np.linalg.norm(c) == pytest.approx(radii[s], rel=1e-6)
-            # OpenGL: the camera looks down -z; the optical axis passes through the origin
+            # OpenGL: the camera looks down -z; the optical axis passes through the rig centre
             forward = -R[:, 2]
             assert np.linalg.norm(np.cross(forward, -c / np.linalg.norm(c))) < 1e-9 and forward @ c < 0
             # fixed in-plane rotation: camera x-axis horizontal, image up towards +z

@@ -19,8 +19,9 @@ from .run import JobResult, failure_path, is_complete, run_dask, run_local
 from .index import write_index
 from .lock import BuildLock
 from ..spec.manifest import Manifest, load_manifest
-from .plan import Job, plan
-from ..spec.resolve import load_object_asset
+from .jobs import Job
+from .plan import plan
+from ..spec.resolve import resolve_objects
 
 PLAN_RECORD = "build.json"
 
@@ -36,14 +37,15 @@ class Prepared:
     manifest: Manifest
     assets: dict
     jobs: list[Job]
+    warnings: list[str]  # from resolving the objects (e.g. an implausible size); the index adds its own
 
 
 def prepare(manifest_path: str | Path) -> Prepared:
-    """Validate (raises ManifestError, writes nothing) and plan."""
+    """Validate the manifest, then load and check its meshes (raises ManifestError, writes nothing), and plan."""
     manifest_path = Path(manifest_path)
     manifest = load_manifest(manifest_path)
-    assets = {o.id: load_object_asset(manifest, o) for o in manifest.objects}
-    return Prepared(manifest_path, manifest, assets, plan(manifest, assets))
+    resolved = resolve_objects(manifest, manifest_path)
+    return Prepared(manifest_path, manifest, resolved.assets, plan(manifest, resolved.assets), resolved.warnings)
 
 
 def write_models(manifest: Manifest, assets: dict, out_root: Path) -> None:
@@ -121,6 +123,9 @@ def build(manifest_path: str | Path, out: str | Path | None = None, workers: int
     timeout_s = timeout_s or ex.timeout_s
     retries = ex.retries if retries is None else retries
     mode = progress if isinstance(progress, str) else ("bar" if progress else "quiet")
+    if mode != "json":  # before rendering, so a wrong unit can be stopped early; json mode has them in the build event
+        for w in prep.warnings:
+            print(f"warning: {w}", file=sys.stderr)
     out_root = Path(out) if out else default_output(m)
     out_root.mkdir(parents=True, exist_ok=True)
     out_root = out_root.resolve()
@@ -140,7 +145,7 @@ def build(manifest_path: str | Path, out: str | Path | None = None, workers: int
             results = _run_local_with_views(out_root, todo, workers, timeout_s, retries, bar)
         bar.close()
         write_bop_dataset_files(prep, out_root)
-        write_index(out_root, prep.manifest_path, m, prep.jobs)
+        index = write_index(out_root, prep.manifest_path, m, prep.jobs, prep.warnings)
         shutil.rmtree(out_root / ".work", ignore_errors=True)
     results = skipped + results
     failed = [r for r in results if r.status == "failed"]
@@ -148,8 +153,11 @@ def build(manifest_path: str | Path, out: str | Path | None = None, workers: int
     summary = f"built {out_root}: {done} jobs rendered, {len(skipped)} up to date, {len(failed)} failed"
     if mode == "json":
         print(json.dumps({"event": "build", "out": str(out_root), "rendered": done, "up_to_date": len(skipped),
-                          "failed": [{"job_id": r.job_id, "reason": r.reason} for r in failed]}), flush=True)
+                          "failed": [{"job_id": r.job_id, "reason": r.reason} for r in failed],
+                          "warnings": index["warnings"]}), flush=True)
     else:
+        for w in index["warnings"][len(prep.warnings):]:  # the index's own (objects in no scene)
+            print(f"warning: {w}", file=sys.stderr)
         print(summary)
         for r in failed:
             print(f"FAILED {r.job_id} after {r.attempts} attempts: {r.reason}")

@@ -39,8 +39,11 @@ def _cmd_build(args) -> int:
 
 def _cmd_validate(args) -> int:
     from ..spec.manifest import load_manifest
+    from ..spec.resolve import resolve_objects
 
     m = load_manifest(args.manifest)
+    for w in resolve_objects(m, args.manifest).warnings:
+        print(f"warning: {w}", file=sys.stderr)
     print(f"{args.manifest}: ok ({len(m.objects)} objects)")
     return 0
 
@@ -49,6 +52,8 @@ def _cmd_plan(args) -> int:
     from .build import describe_plan, prepare
 
     prep = prepare(args.manifest)
+    for w in prep.warnings:
+        print(f"warning: {w}", file=sys.stderr)
     rows = describe_plan(prep)
     if args.json:
         print(json.dumps(rows, indent=1))

@@ -7,7 +7,7 @@ beaker, default light paths, OpenImageDenoise on. Update them when the benchmark
 
 from __future__ import annotations
 
-from .plan import Job
+from .jobs import Job
 
 # Fitted from the benchmark: seconds/view = BASE + PER_MEGAPIXEL_SAMPLE x (w x h x spp / 1e6)
 SECONDS_PER_VIEW_BASE = 0.08

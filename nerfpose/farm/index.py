@@ -22,7 +22,7 @@ from .. import __version__
 from .run import is_complete
 from ..geometry import from_integer_centre_K, gl_to_cv
 from ..spec.manifest import Manifest
-from .plan import Job
+from .jobs import Job
 from ..spec.resolve import draw_material, object_name
 from .hashing import sha256_file
 
@@ -110,10 +110,42 @@ def _write_jsonl(path: Path, records: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def write_index(out_root: Path, manifest_path: Path, manifest: Manifest, jobs: list[Job]) -> dict:
-    """Write records and ``dataset.json`` for every complete job; returns the index."""
+def dropped_object_warnings(out_root: Path, manifest: Manifest, scene_jobs: list[Job]) -> list[str]:
+    """One warning per object drawn into scenes but removed by the physics from every one of them.
+
+    What was drawn comes from the job specs; what stayed and why the rest went, from each scene's
+    ``nerfpose_scene.json`` (``objects`` kept, ``dropped`` with the reason).
+    """
+    drawn: dict[int, int] = {}
+    kept: set[int] = set()
+    reasons: dict[int, list[str]] = {}
+    for job in scene_jobs:
+        for scene in job.spec["scenes"]:
+            record = json.loads((Path(out_root) / scene["output"] / "nerfpose_scene.json").read_text())
+            for o in scene["objects"]:
+                drawn[o["id"]] = drawn.get(o["id"], 0) + 1
+            kept.update(o["obj_id"] for o in record["objects"])
+            for d in record.get("dropped", []):
+                reasons.setdefault(d["obj_id"], []).append(d["detail"])
+    warnings = []
+    for i, o in enumerate(manifest.objects):
+        if drawn.get(o.id) and o.id not in kept:
+            why = "; ".join(sorted(set(reasons.get(o.id, [])))) or "no reason recorded"
+            warnings.append(f"objects[{i}] (id {o.id}, {object_name(o)}): removed from all {drawn[o.id]} scene(s) it was "
+                            f"drawn into ({why}); it is in no scene image")
+    return warnings
+
+
+def write_index(out_root: Path, manifest_path: Path, manifest: Manifest, jobs: list[Job],
+                warnings: list[str] | None = None) -> dict:
+    """Write records and ``dataset.json`` for every complete job; returns the index.
+
+    ``warnings`` (e.g. from resolving the objects) go into the index's ``warnings`` list, followed
+    by one per object the physics removed from every scene it was drawn into.
+    """
     out_root = Path(out_root)
     complete = [j for j in jobs if is_complete(out_root, j)]
+    warnings = list(warnings or []) + dropped_object_warnings(out_root, manifest, [j for j in complete if j.kind == "drop_scene"])
     captures = {j.spec["object"]["id"]: j for j in complete if j.kind == "nerf_capture"}
     frames = [r for j in complete if j.kind == "nerf_capture" for r in nerf_frame_records(out_root, j)]
     scene_folders = sorted(o for j in complete if j.kind == "drop_scene" for o in j.outputs)
@@ -141,6 +173,7 @@ def write_index(out_root: Path, manifest_path: Path, manifest: Manifest, jobs: l
         "shards": [{"job_id": j.job_id, "kind": j.kind, "outputs": list(j.outputs), "spec_hash": j.spec_hash,
                     "seed": j.spec.get("seed"), "images": j.n_images} for j in complete],
         "incomplete_jobs": [j.job_id for j in jobs if j not in complete],
+        "warnings": warnings,  # sentences for people: implausible sizes, objects in no scene
         "records": {name: {"path": rel, "count": len(recs)} for name, (rel, recs) in records.items()},
         "files": files,
     }

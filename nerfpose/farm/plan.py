@@ -1,142 +1,23 @@
-"""Planner: a validated manifest becomes jobs with stable ids, derived seeds and spec hashes.
+"""The planner: a validated manifest becomes jobs with stable ids, derived seeds and spec hashes.
 
-A job spec is plain JSON holding everything its Blender process needs (poses, intrinsics,
-drawn materials, wall textures, lights, render settings), so a job is reproducible from its
-spec alone and its hash says exactly when it must rerun.
+It composes the capture planner (:mod:`.plan_capture`) and the scene planner
+(:mod:`.plan_scenes`); neither imports the other, both build on :mod:`.jobs`.
 """
 
 from __future__ import annotations
 
-import colorsys
-import hashlib
-import json
-from dataclasses import asdict, dataclass
-from pathlib import Path
-
-import numpy as np
-
-from .. import __version__
 from ..assets import ObjectAsset
-from ..formats.nerf_capture import crop_box_radius, ngp_scale_and_aabb
-from ..geometry import concentric_sphere_rig, cv_to_gl, intrinsics_from_fov, split_views
-from ..spec.manifest import Manifest, ObjectSpec, texture_images
-from ..spec.resolve import draw_material, load_object_asset, object_name
-from ..spec.seeding import cycles_seed, derive_seed, rng_for
-
-WALL_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
-PROCEDURAL_TEXTURES = ("checker", "bricks", "voronoi", "noise", "wave", "magic")
-CROP_FACTOR = 1.1
-# Point-light power per squared metre of light-to-object distance at intensity 1: it keeps the
-# object's irradiance (and so the exposure) the same whatever the room size.
-LIGHT_W_PER_M2 = 8.0
-
-
-@dataclass(frozen=True)
-class Job:
-    job_id: str  # stable: "capture/obj_000001"
-    kind: str  # the blender_jobs module that runs it
-    outputs: tuple[str, ...]  # folders it owns, relative to the output root
-    spec: dict
-    spec_hash: str
-    n_images: int
-
-
-def spec_hash(spec: dict) -> str:
-    """sha256 of the canonical JSON of a spec (sorted keys, no whitespace)."""
-    return hashlib.sha256(json.dumps(spec, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-
-
-def model_relpath(object_id: int) -> str:
-    return f"models/obj_{object_id:06d}.ply"
-
-
-def _box(lo: np.ndarray, hi: np.ndarray) -> dict:
-    return {"min": [float(v) for v in lo], "max": [float(v) for v in hi]}
-
-
-def _wall_textures(manifest: Manifest, rng: np.random.Generator) -> list[dict]:
-    """One texture per wall, all different kinds, colours drawn with good contrast."""
-    folder = manifest.capture.room.textures
-    images = texture_images(manifest.resolve(folder)) if folder != "procedural" else []
-    kinds = [PROCEDURAL_TEXTURES[i] for i in rng.permutation(len(PROCEDURAL_TEXTURES))]
-    walls = []
-    for name, kind in zip(WALL_NAMES, kinds):
-        h = float(rng.uniform(0, 1))
-        c1 = colorsys.hsv_to_rgb(h, float(rng.uniform(0.3, 0.8)), float(rng.uniform(0.55, 0.9)))
-        c2 = colorsys.hsv_to_rgb((h + float(rng.uniform(0.3, 0.7))) % 1.0, float(rng.uniform(0.2, 0.7)), float(rng.uniform(0.08, 0.35)))
-        tex = {"kind": kind, "scale": float(rng.uniform(3.0, 8.0)),
-               "color1": [round(c, 6) for c in c1], "color2": [round(c, 6) for c in c2]}
-        if images:
-            tex = {"kind": "image", "scale": 1.0, "color1": tex["color1"], "color2": tex["color2"],
-                   "image": str(images[int(rng.integers(len(images)))].resolve())}
-        walls.append({"name": name, "texture": tex})
-    return walls
-
-
-def _lights(manifest: Manifest, half: float) -> list[dict]:
-    """Four point lights, one near each side wall, at the manifest's height."""
-    spec = manifest.capture.lights
-    d, z = 0.8 * half, spec.height * half
-    lights = []
-    for x, y in ((d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)):
-        dist2 = x * x + y * y + z * z
-        lights.append({"location": [x, y, z], "energy_w": spec.intensity * LIGHT_W_PER_M2 * dist2,
-                       "radius_m": spec.radius * half, "color": [1.0, 1.0, 1.0]})
-    return lights
-
-
-def plan_capture(manifest: Manifest, obj: ObjectSpec, asset: ObjectAsset) -> Job:
-    """The NeRF capture job of one object."""
-    job_id = f"capture/obj_{obj.id:06d}"
-    seed = derive_seed(manifest.seed, job_id)
-    cap = manifest.capture
-    diameter = asset.diameter()
-    scale = diameter if cap.spheres.unit == "diameter" else 1.0
-    radii = [float(r * scale) for r in cap.spheres.radii]
-    rng = np.random.default_rng(seed)
-    views = concentric_sphere_rig(radii, cap.spheres.elevation_list(), cap.spheres.azimuths, rng, cap.spheres.stagger)
-    splits = split_views(len(views), cap.splits.val, cap.splits.test, rng)
-    half = cap.room.half_size * radii[-1]
-    width, height = cap.resolution
-    K = intrinsics_from_fov(width, height, cap.fov_deg)
-    lo, hi = asset.tight_box()
-    clo, chi = asset.crop_box(CROP_FACTOR)
-    ngp_scale, aabb = ngp_scale_and_aabb(crop_box_radius(clo, chi), half)
-    spec = {
-        "kind": "nerf_capture",
-        "job_id": job_id,
-        "outputs": [f"captures/obj_{obj.id:06d}"],
-        "nerfpose_version": __version__,
-        "seed": seed,
-        "cycles_seed": cycles_seed(seed),
-        "object": {"id": obj.id, "name": object_name(obj), "source": asset.source, "model": model_relpath(obj.id),
-                   "diameter_m": diameter, "tight_box": _box(lo, hi), "crop_box": _box(clo, chi), "crop_factor": CROP_FACTOR},
-        "material": draw_material(manifest, obj),
-        "camera": {"width": width, "height": height, "K": K.tolist(), "fov_x_deg": cap.fov_deg},
-        "rig": {"radii_m": radii, "elevations_deg": cap.spheres.elevation_list(), "azimuths": cap.spheres.azimuths,
-                "stagger": cap.spheres.stagger},
-        "views": [{"sphere": v.sphere, "radius_m": v.radius, "elevation_deg": v.elevation_deg, "azimuth_deg": v.azimuth_deg,
-                   "T_world_cam": v.T_world_cam.tolist(), "T_world_cam_gl": cv_to_gl(v.T_world_cam).tolist()} for v in views],
-        "splits": splits,
-        "room": {"half_size_m": half, "walls": _wall_textures(manifest, rng_for(seed, "walls"))},
-        "lights": _lights(manifest, half),
-        "render": asdict(manifest.render),
-        "ngp": {"scale": ngp_scale, "aabb_scale": aabb},
-    }
-    return Job(job_id, "nerf_capture", tuple(spec["outputs"]), spec, spec_hash(spec), len(views))
+from ..spec.manifest import Manifest
+from ..spec.resolve import load_object_asset
+from .jobs import Job
+from .plan_capture import plan_capture
+from .plan_scenes import plan_scene_jobs
 
 
 def plan(manifest: Manifest, assets: dict[int, ObjectAsset] | None = None) -> list[Job]:
     """Every job of a manifest: the captures in manifest order, then the scene groups."""
-    from .plan_scenes import plan_scene_jobs  # local: plan_scenes builds on this module
-
     assets = assets or {obj.id: load_object_asset(manifest, obj) for obj in manifest.objects}
     jobs = [plan_capture(manifest, obj, assets[obj.id]) for obj in manifest.objects]
     if manifest.scenes is not None:
         jobs += plan_scene_jobs(manifest, assets)
     return jobs
-
-
-def write_spec(job: Job, path: Path, run: dict) -> None:
-    """The file a job process reads: the hashed spec plus run-time settings (not hashed)."""
-    path.write_text(json.dumps({"spec": job.spec, "spec_hash": job.spec_hash, "run": run}, indent=1))

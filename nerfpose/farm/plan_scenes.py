@@ -25,7 +25,7 @@ from ..assets import ObjectAsset
 from ..formats.bop import DEPTH_SCALE
 from ..geometry import intrinsics_from_fov, look_at, make_pose
 from ..spec.manifest import Manifest, ObjectSpec, texture_images
-from .plan import PROCEDURAL_TEXTURES, Job, model_relpath, spec_hash
+from .jobs import PROCEDURAL_TEXTURES, Job, model_relpath, spec_hash
 from ..spec.resolve import draw_material, load_object_asset, object_name
 from ..spec.seeding import cycles_seed, derive_seed, rng_for
 

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
-from .plan import Job, write_spec
+from .jobs import Job, write_spec
 
 MARKER = "_complete.json"
 REPO_ROOT = Path(__file__).resolve().parents[2]

@@ -1,9 +1,11 @@
 """Concentric-sphere camera rig for NeRF captures (DESIGN §1.2).
 
-Cameras lie on three (or more) spheres centred on the object origin. On each sphere the
-elevation x azimuth grid is dense and regular; a per-sphere azimuth offset drawn from the
-seed staggers the spheres so that no two share a meridian. Every camera looks at the origin
-with camera x horizontal (fixed in-plane rotation), and all share one K.
+Cameras lie on three (or more) spheres centred on one point, the centre of the object's tight
+box (the object frame's origin can be anywhere, so cameras aimed at the origin would frame an
+off-centre mesh badly). On each sphere the elevation x azimuth grid is dense and regular; a
+per-sphere azimuth offset drawn from the seed staggers the spheres so that no two share a
+meridian. Every camera looks at the centre with camera x horizontal (fixed in-plane rotation),
+and all share one K. Poses stay in the object frame: only the eye and the target move.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ def concentric_sphere_rig(
     azimuth_count: int,
     rng: np.random.Generator,
     stagger: bool = True,
+    centre: np.ndarray | None = None,
 ) -> list[RigView]:
     """Camera views on concentric spheres, deterministic for a given generator state.
 
@@ -45,7 +48,10 @@ def concentric_sphere_rig(
     elevations_deg: the elevation rows used on every sphere (may include negative values).
     azimuth_count: cameras per elevation row, evenly spaced over 360°.
     stagger: draw one azimuth offset per sphere (uniform over one grid step) from ``rng``.
+    centre: the point (metres, object frame) the spheres are centred on and every camera looks at;
+        default the origin.
     """
+    centre = np.zeros(3) if centre is None else np.asarray(centre, dtype=np.float64).reshape(3)
     if azimuth_count < 1:
         raise ValueError("azimuth_count must be >= 1")
     step = 360.0 / azimuth_count
@@ -57,8 +63,8 @@ def concentric_sphere_rig(
         for el in elevations_deg:
             for k in range(azimuth_count):
                 az = (offset + k * step) % 360.0
-                eye = sphere_point(radius, el, az)
-                views.append(RigView(s, float(radius), float(el), az, look_at(eye, np.zeros(3))))
+                eye = centre + sphere_point(radius, el, az)
+                views.append(RigView(s, float(radius), float(el), az, look_at(eye, centre)))
     return views
 
 

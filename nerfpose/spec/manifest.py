@@ -1,10 +1,12 @@
 """Manifest schema (version 1) and its validation.
 
 A manifest is the whole specification of a dataset build. ``load_manifest`` parses the YAML
-into typed frozen dataclasses and then validates everything a render would trip over later
-(mesh files exist and load, shader presets exist, texture folders hold images, cameras stay
-outside the object and inside the room), so a bad manifest fails in a second with one line
-naming the field, before anything is written.
+into typed frozen dataclasses and checks everything that needs no mesh loaded (types and
+bounds, library folders, shader presets, that mesh files exist, texture folders hold
+images), so a bad manifest fails in a second with one line naming the field, before
+anything is written. Loading and checking the meshes themselves (they parse, are solids,
+have a plausible size, leave the cameras outside) is the next step,
+:func:`nerfpose.spec.resolve.resolve_objects`, still before any job is planned or rendered.
 """
 
 from __future__ import annotations
@@ -322,7 +324,10 @@ def parse_manifest(data: dict, base_dir: Path) -> Manifest:
 
 
 def load_manifest(path: str | Path) -> Manifest:
-    """Read, parse and fully validate a manifest; raises ManifestError naming file and field."""
+    """Read, parse and validate a manifest (no mesh loaded); raises ManifestError naming file and field.
+
+    The meshes are loaded and checked next, by :func:`nerfpose.spec.resolve.resolve_objects`.
+    """
     path = Path(path)
     try:
         text = path.read_text()
@@ -343,10 +348,9 @@ def load_manifest(path: str | Path) -> Manifest:
 
 
 def validate_resources(manifest: Manifest) -> None:
-    """Checks that touch files: presets known, meshes load, texture folders hold images."""
+    """Checks that touch files but load no mesh: libraries, presets, mesh files exist, texture folders."""
     # Imported here: assets pulls in trimesh, which the schema-only path does not need.
     from ..assets import procedural_names
-    from .resolve import load_object_asset
     from .shaders import ShaderError, load_presets
 
     expand_libraries(manifest)
@@ -365,15 +369,8 @@ def validate_resources(manifest: Manifest) -> None:
             _check_path_vars(obj.mesh.file, f"{where}.mesh.file")
         if obj.mesh.file is not None and not manifest.resolve(obj.mesh.file).is_file():
             raise SchemaError(f"{where}.mesh.file", f"mesh file not found: {manifest.resolve(obj.mesh.file)}")
-        try:
-            asset = load_object_asset(manifest, obj)
-        except (ValueError, KeyError, OSError) as exc:
-            raise SchemaError(f"{where}.mesh", str(exc).strip("'\"")) from exc
-        spheres = manifest.capture.spheres
-        if spheres.unit == "m" and spheres.radii[0] <= asset.diameter() / 2:
-            raise SchemaError("capture.spheres.radii[0]", f"expected > {asset.diameter() / 2:.4f} m (half the diameter of object {obj.id}), got {spheres.radii[0]}")
     check_texture_folder(manifest, manifest.capture.room.textures, "capture.room.textures")
-    validate_scenes(manifest)
+    validate_scenes(manifest.scenes, len(manifest.objects), lambda value, where: check_texture_folder(manifest, value, where))
 
 
 def check_texture_folder(manifest: Manifest, value: str, where: str) -> None:

@@ -1,6 +1,6 @@
 """The ``scenes`` section of a manifest: physics-dropped BOP scenes (schema and checks).
 
-Same style as :mod:`nerfpose.manifest`: frozen dataclasses, bounds in field metadata and a
+Same style as :mod:`nerfpose.spec.manifest`: frozen dataclasses, bounds in field metadata and a
 ``check(path)`` per section raising :class:`SchemaError` naming the field. A ``[lo, hi]``
 pair is a range a value is drawn from uniformly (per scene, light or view); ``lo == hi``
 fixes it. Units are in the field names (``_m`` metres, ``_deg`` degrees, ``_s`` seconds,
@@ -10,12 +10,9 @@ fixes it. Units are in the field names (``_m`` metres, ``_deg`` degrees, ``_s`` 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import Callable, Literal
 
 from .schema import SchemaError
-
-if TYPE_CHECKING:  # the manifest imports this module: no import cycle at run time
-    from .manifest import Manifest
 
 
 def _check_range(path: str, pair: tuple[float, float]) -> None:
@@ -165,14 +162,15 @@ class ScenesSpec:
                               f"expected at most objects_per_scene min ({self.objects_per_scene[0]}), got {self.physics.min_objects}")
 
 
-def validate_scenes(manifest: Manifest) -> None:
-    """Checks of the scenes section that touch the file system (the floor texture folder)."""
-    from .manifest import check_texture_folder  # local: manifest imports this module
+def validate_scenes(scenes: ScenesSpec | None, n_objects: int, check_texture_folder: Callable[[str, str], None]) -> None:
+    """Checks of the scenes section that need the rest of the manifest or the file system.
 
-    scenes = manifest.scenes
+    The manifest hands in what they need (its object count, its texture-folder check taking
+    ``(value, field path)``), so this section never imports the manifest it belongs to.
+    """
     if scenes is None:
         return
-    if scenes.physics.min_objects > len(manifest.objects):
-        raise SchemaError("scenes.physics.min_objects", f"expected at most {len(manifest.objects)} (the number of objects), "
+    if scenes.physics.min_objects > n_objects:
+        raise SchemaError("scenes.physics.min_objects", f"expected at most {n_objects} (the number of objects), "
                           f"got {scenes.physics.min_objects}")
-    check_texture_folder(manifest, scenes.floor.textures, "scenes.floor.textures")
+    check_texture_folder(scenes.floor.textures, "scenes.floor.textures")

@@ -39,7 +39,10 @@ def _frustum_lines(T_world_cam: np.ndarray, K: np.ndarray, w: int, h: int, depth
 
 def plot_rig(poses_world_cam: list[np.ndarray], spheres: list[int], K: np.ndarray, w: int, h: int,
              radii: list[float], tight_box: dict, out_path: Path) -> None:
-    """3D plot of the concentric spheres (wireframes), each camera as a frustum, and the object box."""
+    """3D plot of the concentric spheres (wireframes), each camera as a frustum, and the object box.
+
+    The spheres are drawn about the centre of ``tight_box``, where the capture planner centres the rig.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -49,19 +52,21 @@ def plot_rig(poses_world_cam: list[np.ndarray], spheres: list[int], K: np.ndarra
     fig = plt.figure(figsize=(7, 7))
     ax = fig.add_subplot(projection="3d")
     colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
+    lo, hi = np.array(tight_box["min"]), np.array(tight_box["max"])
+    centre = 0.5 * (lo + hi)
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 25), np.linspace(-np.pi / 2, np.pi / 2, 13))
     for s, r in enumerate(radii):
-        ax.plot_wireframe(r * np.cos(v) * np.cos(u), r * np.cos(v) * np.sin(u), r * np.sin(v),
+        ax.plot_wireframe(centre[0] + r * np.cos(v) * np.cos(u), centre[1] + r * np.cos(v) * np.sin(u), centre[2] + r * np.sin(v),
                           color=colors[s % len(colors)], alpha=0.12, linewidth=0.5)
     depth = 0.12 * max(radii)
     for T, s in zip(poses_world_cam, spheres):
         ax.add_collection3d(Line3DCollection(_frustum_lines(T, K, w, h, depth), colors=colors[s % len(colors)], linewidths=0.6))
-    lo, hi = np.array(tight_box["min"]), np.array(tight_box["max"])
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     edges = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
     ax.add_collection3d(Line3DCollection([corners[[a, b]] for a, b in edges], colors="k", linewidths=1.0))
     lim = max(radii) * 1.15
-    ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim), ax.set_zlim(-lim, lim)
+    ax.set_xlim(centre[0] - lim, centre[0] + lim), ax.set_ylim(centre[1] - lim, centre[1] + lim)
+    ax.set_zlim(centre[2] - lim, centre[2] + lim)
     ax.set_box_aspect((1, 1, 1))
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
     ax.set_title(f"{len(poses_world_cam)} cameras on {len(radii)} spheres (r = {', '.join(f'{r:.3f}' for r in radii)} m)")
