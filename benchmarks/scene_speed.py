@@ -27,7 +27,7 @@ from nerfpose.farm.build import write_models  # noqa: E402
 from nerfpose.farm.run import run_job  # noqa: E402
 from nerfpose.formats.bop import write_camera_json  # noqa: E402
 from nerfpose.spec.manifest import load_manifest  # noqa: E402
-from nerfpose.farm.plan_scenes import plan_scene_jobs  # noqa: E402
+from nerfpose.farm.plan_scenes import first_section, plan_scene_jobs  # noqa: E402
 from nerfpose.spec.resolve import load_object_asset  # noqa: E402
 
 PARTS = ("setup_s", "physics_s", "render_s", "gt_s", "write_s")
@@ -43,8 +43,8 @@ def main() -> int:
     args.out.mkdir(parents=True)
     data = yaml.safe_load(args.manifest.read_text())
     data.pop("output", None)
-    if args.scenes:
-        data["scenes"]["count"] = args.scenes
+    if args.scenes:  # the first scenes section (train_pbr)
+        (data["scenes"][0] if isinstance(data["scenes"], list) else data["scenes"])["count"] = args.scenes
     mpath = args.out / "bench.yaml"
     # relative paths of the manifest keep resolving against its own folder
     for o in data["objects"]:
@@ -55,7 +55,7 @@ def main() -> int:
     assets = {o.id: load_object_asset(manifest, o) for o in manifest.objects}
     write_models(manifest, assets, args.out)
     jobs = plan_scene_jobs(manifest, assets)
-    write_camera_json(args.out, np.array(jobs[0].spec["camera"]["K"]), *manifest.scenes.resolution)
+    write_camera_json(args.out, np.array(jobs[0].spec["camera"]["K"]), *first_section(manifest).resolution)
     scenes, walls = [], []
     for job in jobs:
         t0 = time.perf_counter()
@@ -68,7 +68,7 @@ def main() -> int:
     n_scenes, n_images = len(scenes), sum(s["views"] for s in scenes)
     total = {p: sum(s[p] for s in scenes) for p in PARTS}
     process = sum(walls) - sum(s["wall_s"] for s in scenes)
-    sc = manifest.scenes
+    sc = first_section(manifest)
     spp = jobs[0].spec["render"]["samples"]
     print(f"\nscene jobs, {args.manifest.name}: {n_scenes} scenes, {n_images} images at {sc.resolution[0]}x{sc.resolution[1]}, "
           f"{spp} spp, {sc.objects_per_scene[0]}-{sc.objects_per_scene[1]} objects, {len(jobs)} job(s), device {scenes[0]['device']}")

@@ -119,6 +119,17 @@ def configure_cycles(scene: bpy.types.Scene, render: dict, width: int, height: i
     scene.view_settings.gamma = 1.0
 
 
+def keyframe_exposure(scene: bpy.types.Scene, stops: list[float]) -> None:
+    """Film exposure (stops, the ``Standard`` view's exposure) keyed per frame 0..N-1.
+
+    Only integer frames render, and a key's value holds exactly at its own frame whatever
+    the interpolation, so view i gets ``stops[i]``.
+    """
+    for frame, value in enumerate(stops):
+        scene.view_settings.exposure = float(value)
+        scene.view_settings.keyframe_insert("exposure", frame=frame)
+
+
 def configure_geometry_pass(scene: bpy.types.Scene) -> None:
     """One sample at the pixel centre, no bounces: the settings of every masks/depth pass."""
     c = scene.cycles

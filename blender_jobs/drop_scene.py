@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial.distance import pdist
 
 import bpy  # noqa: E402  (after numpy: bpy's numpy must be the venv's)
 import mathutils
@@ -41,6 +42,7 @@ import mathutils
 from blender_jobs import _bpy_scene as bs
 from blender_jobs._physics import Body, DropResult, drop
 from blender_jobs._room import wall_material
+from nerfpose.farm.exposure import choose_exposure
 from nerfpose.formats import bop
 from nerfpose.formats.images import png_to_jpeg, read_exr_channels, strip_png_metadata
 from nerfpose.geometry import cv_to_gl
@@ -62,15 +64,17 @@ class SceneFailed(RuntimeError):
     """A scene could not be made within the manifest's redraw budget."""
 
 
-def load_model(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vertices (metres), faces and convex-hull vertices of a BOP model PLY (mm on disk)."""
+def load_model(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Vertices (metres), faces, convex-hull vertices and diameter (metres; the largest distance
+    between two vertices, as BOP's models_info) of a BOP model PLY (mm on disk)."""
     try:
         tm = trimesh.load(path, process=False, force="mesh")
     except Exception as exc:  # trimesh raises many types on malformed files
         raise ValueError(f"{path}: cannot read the object model ({type(exc).__name__}: {exc})") from exc
     v = np.asarray(tm.vertices, dtype=np.float64) / 1000.0
     f = np.asarray(tm.faces, dtype=np.int64)
-    return v, f, np.asarray(trimesh.Trimesh(v, f, process=False).convex_hull.vertices, dtype=np.float64)
+    hull = np.asarray(trimesh.Trimesh(v, f, process=False).convex_hull.vertices, dtype=np.float64)
+    return v, f, hull, float(pdist(hull).max()) if len(hull) > 1 else 0.0
 
 
 # --------------------------------------------------------------------------------------
@@ -114,7 +118,7 @@ def build_render_scene(spec: dict, scene_spec: dict, models: dict, kept: list[in
     objs = []
     for k, (i, T) in enumerate(zip(kept, poses)):
         o = scene_spec["objects"][i]
-        v, f, _ = models[o["id"]]
+        v, f = models[o["id"]][:2]
         coll = bpy.data.collections.new(f"instance_{k:03d}")
         scene.collection.children.link(coll)
         obj = bs.mesh_object(f"obj_{k:03d}_{o['name']}", v, f, bs.sharp_edges_by_angle(v, f))
@@ -142,39 +146,95 @@ def _visible(scene, depsgraph, eye: np.ndarray, obj, points: np.ndarray) -> bool
 
 
 def sample_cameras(spec: dict, scene_spec: dict, scene, objs, models: dict, kept: list[int],
-                   attempt: int) -> tuple[list[np.ndarray], int] | None:
-    """``views_per_scene`` accepted camera poses (OpenCV camera-to-world) and the rejection count."""
+                   attempt: int) -> tuple[list[np.ndarray], int, list[dict]] | None:
+    """``views_per_scene`` accepted camera poses (OpenCV camera-to-world), the rejection count and
+    per view how it was framed.
+
+    Two framings (``scenes.camera``): ``radius_m`` aims every view at the objects' mean box
+    centre from a distance in metres; ``box_px`` aims view i at object i mod n (so each kept
+    object gets views) from the distance at which that object's diameter spans the drawn
+    number of pixels (``f * diameter / px``), so a 16 mm nut and a 20 cm glass both fill
+    about that much of the image. Either way a view is rejected when the camera is too close
+    to anything (or inside an object's bounding sphere) or sees no object (``box_px``: not
+    its target).
+    """
     shell, cam = spec["shell"], spec["camera"]
     K = np.array(cam["K"])
     T_world_floor = floor_pose(spec["floor"]["tilt_deg"])
     worlds = [np.array(o.matrix_world) for o in objs]
     verts = [models[scene_spec["objects"][i]["id"]][0] @ T[:3, :3].T + T[:3, 3] for i, T in zip(kept, worlds)]
     centres = [0.5 * (v.min(axis=0) + v.max(axis=0)) for v in verts]
+    spheres = [(c, float(np.linalg.norm(v - c, axis=1).max())) for c, v in zip(centres, verts)]
+    diameters = [models[scene_spec["objects"][i]["id"]][3] for i in kept]
     poi = np.mean(centres, axis=0)
     everything = np.vstack(verts + [np.array([lt["location"] for lt in scene_spec["lights"]])])
     samples = [v[np.linspace(0, len(v) - 1, min(len(v), VISIBILITY_SAMPLES)).astype(int)] for v in verts]
     depsgraph = bpy.context.evaluated_depsgraph_get()
     rng = rng_for(scene_spec["seed"], "cameras", attempt)
-    views, rejected = [], 0
-    for _ in range(spec["views_per_scene"]):
+    box_px = shell.get("box_px")
+    views, framing, rejected = [], [], 0
+    for v in range(spec["views_per_scene"]):
+        target = v % len(objs)
         for _ in range(shell["max_tries"]):
-            T = sample_view(poi, shell, rng)
+            if box_px:
+                px = float(rng.uniform(*box_px))
+                distance = K[0, 0] * diameters[target] / px
+                T = sample_view(centres[target], {**shell, "radius_m": [distance, distance]}, rng)
+                frame = {"target_gt_id": target, "box_px": round(px, 6), "distance_m": round(distance, 9)}
+            else:
+                T = sample_view(poi, shell, rng)
+                frame = {"target_gt_id": None, "distance_m": round(float(np.linalg.norm(T[:3, 3] - poi)), 9)}
             eye = T[:3, 3]
             ok = not too_close(eye, everything, T_world_floor, shell["min_distance_m"])
+            ok = ok and not any(np.linalg.norm(eye - c) < r for c, r in spheres)
+            candidates = [(objs[target], samples[target])] if box_px else list(zip(objs, samples))
             ok = ok and any(_visible(scene, depsgraph, eye, o, s[in_image(K, T, s, cam["width"], cam["height"])])
-                            for o, s in zip(objs, samples))
+                            for o, s in candidates)
             if ok:
                 views.append(T)
+                framing.append(frame)
                 break
             rejected += 1
         else:
             return None
-    return views, rejected
+    return views, rejected, framing
 
 
 # --------------------------------------------------------------------------------------
 # Renders
 # --------------------------------------------------------------------------------------
+
+
+def meter_exposure(scene, spec: dict, tmp: Path, n: int) -> dict:
+    """Film exposure per view (``scenes.exposure``), keyed on the scene before the beauty render.
+
+    ``metered``: the views render once more at ``exposure.samples`` samples (denoised like the
+    beauty pass) into linear EXRs, and ``nerfpose.farm.exposure.choose_exposure`` picks each
+    view's stops from its pixels; ``fixed``: every view gets ``fixed_stops``. Returns the
+    record ``nerfpose_scene.json`` keeps (per image: stops and what the metering predicted).
+    """
+    ex = spec.get("exposure") or {"mode": "fixed", "fixed_stops": 0.0}
+    if ex["mode"] == "fixed":
+        views = [{"im_id": i, "stops": float(ex["fixed_stops"])} for i in range(n)]
+    else:
+        c, r = scene.cycles, scene.render
+        saved = (c.samples, c.use_adaptive_sampling, r.resolution_percentage)
+        # Same cameras at a fraction of the pixels: the metering needs the image's brightness
+        # distribution, not its detail.
+        c.samples, c.use_adaptive_sampling, r.resolution_percentage = int(ex["samples"]), False, int(ex["resolution_percent"])
+        bs.set_multilayer_exr_output(scene, str(tmp / "######"))
+        bs.render_animation(scene)
+        c.samples, c.use_adaptive_sampling, r.resolution_percentage = saved
+        views = []
+        for i in range(n):
+            ch = read_exr_channels(tmp / f"{i:06d}.exr")
+            key = next(k for k in ch if k.endswith("Combined.R"))[:-1]
+            linear = np.stack([ch[key + c] for c in "RGB"], axis=-1)
+            views.append({"im_id": i, **choose_exposure(linear, ex["target_mean"], ex["max_saturated"], tuple(ex["stops_range"]),
+                                                                 ex["min_mean"])})
+        shutil.rmtree(tmp)
+    bs.keyframe_exposure(scene, [v["stops"] for v in views])
+    return {**ex, "views": views}
 
 
 def render_beauty(scene, folder: Path, n: int, rgb_format: str = "png") -> list[float]:
@@ -252,7 +312,7 @@ def make_scene(spec: dict, scene_spec: dict, models: dict, folder: Path, run_cfg
         scene, objs, device = build_render_scene(spec, scene_spec, models, result.kept, result.T_world_obj, run_cfg)
         sampled = sample_cameras(spec, scene_spec, scene, objs, models, result.kept, result.attempt)
         if sampled is not None:
-            views, rejected = sampled
+            views, rejected, framing = sampled
             break
         log(f"scene {scene_spec['scene_id']}: no camera found for a view in {spec['shell']['max_tries']} tries "
             f"(scenes.camera): redrawing")
@@ -266,6 +326,9 @@ def make_scene(spec: dict, scene_spec: dict, models: dict, folder: Path, run_cfg
     cam_obj = bs.keyframed_camera(scene, K, cam["width"], cam["height"], [cv_to_gl(T) for T in views], (1e-3, 50.0))
     t_setup = (time.perf_counter() - t0) - t_physics
     n = len(views)
+    t_meter = time.perf_counter()
+    exposure = meter_exposure(scene, spec, folder.parent / f"_meter_{folder.name}", n)
+    t_meter = time.perf_counter() - t_meter
     split = Path(scene_spec["output"]).parts[0]
     beauty = render_beauty(scene, folder, n, bop.rgb_format_for_split(split, spec.get("rgb_format")))
     t1 = time.perf_counter()
@@ -282,12 +345,13 @@ def make_scene(spec: dict, scene_spec: dict, models: dict, folder: Path, run_cfg
     # The overlay shows the view that sees the most objects (the first such view).
     infos = docs["scene_gt_info.json"]
     overlay_view = max(range(n), key=lambda i: (sum(e["px_count_visib"] > 0 for e in infos[str(i)]), -i))
-    write_scene_record(spec, scene_spec, folder, result, T_world_obj, views, rejected, T_world_floor, device, overlay_view)
+    write_scene_record(spec, scene_spec, folder, result, T_world_obj, views, rejected, T_world_floor, device, overlay_view,
+                       framing, exposure)
     write_overlay(folder, scene_spec["scene_id"], overlay_view, out_root)
     t_write = time.perf_counter() - t2
     return {"scene_id": scene_spec["scene_id"], "views": n, "objects": len(objs),
             "dropped": sum(d["attempt"] == result.attempt for d in result.dropped), "attempts": result.attempt + 1,
-            "setup_s": t_setup, "physics_s": t_physics, "render_s": sum(beauty), "gt_s": t_gt, "write_s": t_write,
+            "setup_s": t_setup, "physics_s": t_physics, "meter_s": t_meter, "render_s": sum(beauty), "gt_s": t_gt, "write_s": t_write,
             "wall_s": time.perf_counter() - t0, "sim_runs": result.runs, "device": device}
 
 
@@ -296,7 +360,7 @@ def _pose(T: np.ndarray) -> list[list[float]]:
 
 
 def write_scene_record(spec: dict, scene_spec: dict, folder: Path, result: DropResult, T_world_obj, views, rejected: int,
-                       T_world_floor: np.ndarray, device: str, overlay_view: int) -> None:
+                       T_world_floor: np.ndarray, device: str, overlay_view: int, framing: list[dict], exposure: dict) -> None:
     """``nerfpose_scene.json``: our extras beside the BOP files (BOP tools ignore the file)."""
     from nerfpose.farm.jobs import spec_hash
 
@@ -322,7 +386,8 @@ def write_scene_record(spec: dict, scene_spec: dict, folder: Path, result: DropR
         "floor": {"size_m": spec["floor"]["size_m"], "tilt_deg": spec["floor"]["tilt_deg"], "T_world_floor": _pose(T_world_floor),
                   "texture": scene_spec["floor_texture"]},
         "lights": scene_spec["lights"],
-        "cameras": {"T_world_cam": [_pose(T) for T in views], "rejected": rejected, "shell": spec["shell"]},
+        "cameras": {"T_world_cam": [_pose(T) for T in views], "rejected": rejected, "shell": spec["shell"], "framing": framing},
+        "exposure": exposure,
         "overlay": {"file": "overlay.png", "im_id": overlay_view},
         "render": {**spec["render"], "device_used": device}, "versions": {"blender": bpy.app.version_string},
     }

@@ -37,32 +37,43 @@ capture:
 render:
   preset: draft               # draft | default | final (measured: see README), plus overrides
   device: cpu                 # auto | cpu | cuda | optix | hip
-scenes:                       # physics-dropped fine-tuning scenes, BOP layout in train_pbr/
-  count: 6
-  scenes_per_job: 3           # one Blender process per 3 scenes
-  objects_per_scene: [2, 4]   # distinct objects per scene, drawn per scene from the seed
-  views_per_scene: 4          # one keyframed animation render per scene
-  resolution: [128, 128]
-  fov_deg: 50
-  camera:
-    radius_m: [0.3, 0.55]     # shell around the objects' point of interest
-    elevation_deg: [25, 70]
-    inplane_deg: 10           # random roll about the optical axis, +-
-    min_distance_m: 0.1       # nothing nearer to a camera than this
-  lights:                     # four point lights, one per quadrant
-    distance_m: [0.5, 1.0]
-    height_m: [0.4, 1.0]
-    energy_w: [15, 45]
-    saturation: [0.0, 0.25]
-  floor:
-    size_m: 1.5
-    textures: procedural      # or a folder of images
-  physics:
-    drop_height_m: [0.02, 0.25]
-    friction: 0.8
-    linear_damping: 0.4
-    angular_damping: 0.9
-    max_time_s: 8             # stop early once everything rests
-    settle_window_s: 0.5      # at rest = every hull vertex moved < settle_mm in the last window
-    settle_mm: 0.5
-    min_objects: 1            # fewer left after removing misfits: redraw the drop
+scenes:                       # physics-dropped BOP scenes, one section per split; seeds keyed by the split name
+  - &train_pbr
+    split: train_pbr          # the fine-tuning scenes, BOP layout in train_pbr/
+    count: 6
+    scenes_per_job: 3         # one Blender process per 3 scenes
+    objects_per_scene: [2, 4] # distinct objects per scene, drawn per scene from the seed
+    size_groups: auto         # objects more than size_ratio apart in diameter never share a scene:
+    size_ratio: 3             #   here the 16 mm nut, the bracket with the beaker, the 20 cm glass
+    views_per_scene: 4        # one keyframed animation render per scene
+    resolution: [128, 128]
+    fov_deg: 50
+    camera:
+      box_px: [40, 90]        # view i frames object i mod n: its diameter spans 40-90 px
+      elevation_deg: [25, 70]
+      inplane_deg: 10         # random roll about the optical axis, +-
+      min_distance_m: 0.01    # nothing nearer to a camera than this
+    exposure:                 # per image, from a quick metering render (recorded in nerfpose_scene.json)
+      mode: metered
+      target_mean: 115        # mean 8-bit value, as the NeRF captures
+      max_saturated: 0.015    # at most 1.5 % of pixels with a channel >= 254
+    lights:                   # four point lights, one per quadrant
+      distance_m: [0.5, 1.0]
+      height_m: [0.4, 1.0]
+      energy_w: [15, 45]
+      saturation: [0.0, 0.25]
+    floor:
+      size_m: 1.5
+      textures: procedural    # or a folder of images
+    physics:
+      drop_height_m: [0.02, 0.25]
+      friction: 0.8
+      linear_damping: 0.4
+      angular_damping: 0.9
+      max_time_s: 8           # stop early once everything rests
+      settle_window_s: 0.5    # at rest = every hull vertex moved < settle_mm in the last window
+      settle_mm: 0.5
+      min_objects: 1          # fewer left after removing misfits: redraw the drop
+  - <<: *train_pbr            # held-out test scenes (test/<scene>/): same settings, disjoint seeds
+    split: test
+    count: 3

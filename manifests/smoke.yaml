@@ -24,11 +24,21 @@ render:
   samples: 4
   denoise: true
   device: cpu
-scenes:                        # physics-dropped BOP scenes (train_pbr/), tiny
-  count: 2
-  scenes_per_job: 2
-  objects_per_scene: [2, 2]
-  views_per_scene: 3
-  resolution: [48, 48]
-  fov_deg: 50
-  camera: {radius_m: [0.22, 0.35], elevation_deg: [30, 70], min_distance_m: 0.08}
+scenes:                        # physics-dropped BOP scenes, tiny: one section per split
+  - &train_pbr
+    split: train_pbr
+    count: 2
+    scenes_per_job: 2
+    objects_per_scene: [2, 2]
+    views_per_scene: 3
+    resolution: [48, 48]
+    fov_deg: 50
+    camera: {radius_m: [0.22, 0.35], elevation_deg: [30, 70], min_distance_m: 0.08}
+  - <<: *train_pbr             # held-out test scenes: other seeds, each object framed by size
+    split: test
+    count: 1
+    scenes_per_job: 1
+    objects_per_scene: [1, 1]
+    views_per_scene: 2
+    size_groups: auto
+    camera: {box_px: [20, 36], elevation_deg: [30, 70], min_distance_m: 0.01}

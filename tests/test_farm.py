@@ -165,7 +165,7 @@ def test_plan_prints_jobs_images_and_estimate(capsys):
     assert main(["dataset", "plan", str(REPO / "manifests" / "default.yaml")]) == 0
     out = capsys.readouterr().out
     total = sum(j.n_images for j in prepare(REPO / "manifests" / "default.yaml").jobs)
-    assert "capture/obj_000001" in out and "scenes/group_000000" in out and f"{total} images" in out and "about" in out
+    assert "capture/obj_000001" in out and "scenes/train_pbr/group_000000" in out and f"{total} images" in out and "about" in out
     assert main(["dataset", "plan", str(REPO / "manifests" / "smoke.yaml"), "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert all(r["estimate_s"] > 0 for r in rows)

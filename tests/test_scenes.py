@@ -439,7 +439,7 @@ def test_unsettled_object_is_dropped_and_logged(tmp_path, floor_m, max_time_s, r
     assert [(d["obj_id"], d["reason"]) for d in rec["dropped"]] == [(1, reason)]
     gt = jload(sdir / "scene_gt.json")
     assert all([g["obj_id"] for g in gts] == [2] for gts in gt.values())  # no pose written for the sphere
-    log = (out / "logs" / "scenes__group_000000.log").read_text()
+    log = (out / "logs" / "scenes__train_pbr__group_000000.log").read_text()
     assert f"removed sphere#1: {detail}" in log
     # the nut kept on the slope is at rest on it: its lowest vertex within 2 mm of the tilted plane
     T_floor_world = np.linalg.inv(np.array(rec["floor"]["T_world_floor"]))
@@ -455,7 +455,7 @@ def test_too_few_objects_left_redraws_then_fails_naming_the_field(tmp_path):
     (job,) = plan_scene_jobs(m)
     res = run_job(out, job, retries=0)
     assert res.status == "failed" and "exit code 4" in res.reason
-    log = (out / "logs" / "scenes__group_000000.log").read_text()
+    log = (out / "logs" / "scenes__train_pbr__group_000000.log").read_text()
     assert "attempt 0: only 1 object(s) left (scenes.physics.min_objects = 2): redrawing" in log
     assert "attempt 1: removed sphere#1" in log  # a new placement was drawn and dropped
     assert "fewer than scenes.physics.min_objects = 2 objects came to rest in 2 drops" in log
@@ -470,7 +470,8 @@ def test_too_few_objects_left_redraws_then_fails_naming_the_field(tmp_path):
 def test_planner_groups_seeds_and_per_scene_hashes(tmp_path):
     m = load_manifest(scenes_manifest(tmp_path, count=7, scenes_per_job=3, objects_per_scene=[1, 3]))
     jobs = plan_scene_jobs(m)
-    assert [j.job_id for j in jobs] == ["scenes/group_000000", "scenes/group_000001", "scenes/group_000002"]
+    assert [j.job_id for j in jobs] == ["scenes/train_pbr/group_000000", "scenes/train_pbr/group_000001",
+                                          "scenes/train_pbr/group_000002"]
     assert jobs[1].outputs == ("train_pbr/000003", "train_pbr/000004", "train_pbr/000005")
     assert jobs[2].outputs == ("train_pbr/000006",) and all(j.kind == "drop_scene" for j in jobs)
     assert [j.spec["seed"] for j in jobs] == [derive_seed(0, j.job_id) for j in jobs]
@@ -560,7 +561,7 @@ def test_smoke_build_has_bop_scenes(smoke_build):
     cam = jload(smoke_build / "camera.json")
     assert cam["width"] == 48 and cam["depth_scale"] == 0.1
     index = jload(smoke_build / "dataset.json")
-    shards = [s for s in index["shards"] if s["kind"] == "drop_scene"]
+    shards = [s for s in index["shards"] if s["kind"] == "drop_scene" and s["job_id"].startswith("scenes/train_pbr/")]
     assert [s["outputs"] for s in shards] == [["train_pbr/000000", "train_pbr/000001"]]
     paths = {f["path"] for f in index["files"]}
     assert "camera.json" in paths and "train_pbr/000001/scene_gt_info.json" in paths

@@ -196,10 +196,12 @@ def check_device(manifest: Manifest) -> str | None:
 
 def write_extra_root_files(prep: Prepared, out_root: Path) -> None:
     """Root files other stages need before their jobs run (hook for the scenes' camera.json)."""
-    sc = prep.manifest.scenes
-    if sc is not None:
+    if prep.manifest.scenes is not None:
         from ..formats.bop import write_camera_json
         from ..geometry import intrinsics_from_fov
+        from .plan_scenes import first_section
+
+        sc = first_section(prep.manifest)  # every section has the same camera (spec.scenes.validate_scenes)
 
         write_camera_json(out_root, intrinsics_from_fov(*sc.resolution, sc.fov_deg), *sc.resolution)
 

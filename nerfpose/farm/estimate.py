@@ -30,4 +30,8 @@ def estimate_job_seconds(job: Job) -> float:
         spp = max(render.get("adaptive_min_samples", 0), ADAPTIVE_SAMPLE_FRACTION * spp)
     per_view = SECONDS_PER_VIEW_BASE + SECONDS_PER_MEGAPIXEL_SAMPLE * pixels * spp / 1e6
     scenes = len(job.outputs) if job.kind == "drop_scene" else 0
+    exposure = spec.get("exposure") or {}
+    if exposure.get("mode") == "metered":  # the scenes' quick metering render of every view
+        metered = pixels * (exposure["resolution_percent"] / 100.0) ** 2 * exposure["samples"]
+        per_view += SECONDS_PER_VIEW_BASE + SECONDS_PER_MEGAPIXEL_SAMPLE * metered / 1e6
     return SECONDS_PER_JOB + job.n_images * per_view + scenes * SECONDS_PER_SCENE

@@ -93,7 +93,7 @@ def scene_image_records(out_root: Path, folder: str) -> list[dict]:
                             "mask": f"{folder}/mask/{im:06d}_{k:06d}.png", "mask_visib": f"{folder}/mask_visib/{im:06d}_{k:06d}.png",
                             "bbox_obj": info.get("bbox_obj"), "bbox_visib": info.get("bbox_visib"), "visib_fract": info.get("visib_fract")})
         records.append({
-            "scene_id": scene_id, "im_id": im,
+            "split": Path(folder).parts[0], "scene_id": scene_id, "im_id": im,
             "rgb": f"{folder}/rgb/{_first_existing(root / 'rgb', f'{im:06d}')}", "depth": f"{folder}/depth/{im:06d}.png",
             "K": from_integer_centre_K(np.array(cam["cam_K"]).reshape(3, 3)).tolist(), "depth_scale": cam.get("depth_scale"),
             "T_cam_world": T_cam_world, "objects": objects,
@@ -175,6 +175,10 @@ def write_index(out_root: Path, manifest_path: Path, manifest: Manifest, jobs: l
         "incomplete_jobs": [j.job_id for j in jobs if j not in complete],
         "warnings": warnings,  # sentences for people: implausible sizes, objects in no scene
         "records": {name: {"path": rel, "count": len(recs)} for name, (rel, recs) in records.items()},
+        # the BOP scene splits (train_pbr, test, ...): their complete scene folders and image counts
+        "splits": {split: {"scenes": [f for f in scene_folders if Path(f).parts[0] == split],
+                           "images": sum(r["split"] == split for r in images)}
+                   for split in sorted({Path(f).parts[0] for f in scene_folders})},
         "files": files,
     }
     tmp = out_root / (INDEX_NAME + ".tmp")

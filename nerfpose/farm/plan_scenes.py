@@ -25,38 +25,75 @@ from ..assets import ObjectAsset
 from ..formats.bop import DEPTH_SCALE
 from ..geometry import intrinsics_from_fov, look_at, make_pose
 from ..spec.manifest import Manifest, ObjectSpec, texture_images
+from ..spec.scenes import ScenesSpec, scene_sections
 from .jobs import PROCEDURAL_TEXTURES, Job, model_relpath, spec_hash
 from ..spec.resolve import draw_material, load_object_asset, object_name
 from ..spec.seeding import cycles_seed, derive_seed, rng_for
 
-SPLIT = "train_pbr"
+def scene_output(split: str, scene_id: int) -> str:
+    return f"{split}/{scene_id:06d}"
 
 
-def scene_output(scene_id: int) -> str:
-    return f"{SPLIT}/{scene_id:06d}"
+def scene_seed(root_seed: int, split: str, scene_id: int) -> int:
+    """The seed every random choice of one scene derives from: keyed by the split's name and the
+    scene id (never by grouping), so two splits never share a seed."""
+    return derive_seed(root_seed, "scene", split, f"{scene_id:06d}")
 
 
-def scene_seed(root_seed: int, scene_id: int) -> int:
-    """The seed every random choice of one scene derives from (independent of grouping)."""
-    return derive_seed(root_seed, "scene", f"{scene_id:06d}")
+def first_section(manifest: Manifest) -> ScenesSpec:
+    return scene_sections(manifest.scenes)[0][1]
 
 
-def draw_scene_objects(manifest: Manifest, scene_id: int) -> list[ObjectSpec]:
-    """The scene's distinct objects, a count within ``scenes.objects_per_scene`` (capped at the
-    number of objects), in manifest order.
+def section_objects(manifest: Manifest, section: ScenesSpec) -> list[ObjectSpec]:
+    """The objects a section draws from, in manifest order (``objects``, default all)."""
+    if section.objects is None:
+        return list(manifest.objects)
+    wanted = set(section.objects)
+    return [o for o in manifest.objects if o.id in wanted]
 
-    Drawn from the object list's length only (not from shaders or meshes), so editing one
-    object never changes which objects the other scenes hold.
+
+def size_groups(section: ScenesSpec, pool: list[ObjectSpec], diameters: dict[int, float] | None) -> list[list[ObjectSpec]]:
+    """The section's objects split into size groups (see ``ScenesSpec``), each in manifest order."""
+    if section.size_groups == "none" or len(pool) < 2:
+        return [pool]
+    if isinstance(section.size_groups, list):
+        return [[o for o in pool if o.id in set(g)] for g in section.size_groups]
+    if diameters is None:
+        raise ValueError("size_groups: auto needs the objects' diameters")
+    groups: list[list[ObjectSpec]] = []
+    smallest = 0.0
+    for o in sorted(pool, key=lambda o: (diameters[o.id], o.id)):
+        if not groups or diameters[o.id] > section.size_ratio * smallest:
+            groups.append([])
+            smallest = diameters[o.id]
+        groups[-1].append(o)
+    order = {o.id: i for i, o in enumerate(pool)}
+    return [sorted(g, key=lambda o: order[o.id]) for g in groups]
+
+
+def draw_scene_objects(manifest: Manifest, scene_id: int, section: ScenesSpec | None = None,
+                       diameters: dict[int, float] | None = None) -> list[ObjectSpec]:
+    """The scene's distinct objects, a count within ``objects_per_scene`` (capped at the number
+    it can draw from), in manifest order.
+
+    Without size groups, drawn from the object list's length only (not from shaders or
+    meshes), so editing one object never changes which objects the other scenes hold. With
+    size groups, one object is drawn uniformly and the others from its group.
     """
-    n_objects = len(manifest.objects)
-    lo, hi = (min(v, n_objects) for v in manifest.scenes.objects_per_scene)
-    rng = rng_for(scene_seed(manifest.seed, scene_id), "objects")
+    section = section or first_section(manifest)
+    pool = section_objects(manifest, section)
+    groups = size_groups(section, pool, diameters)
+    rng = rng_for(scene_seed(manifest.seed, section.split, scene_id), "objects")
+    if len(groups) > 1:
+        anchor = pool[int(rng.integers(len(pool)))]
+        pool = next(g for g in groups if anchor in g)
+    lo, hi = (min(v, len(pool)) for v in section.objects_per_scene)
     n = int(rng.integers(lo, hi + 1))
-    picked = sorted(int(i) for i in rng.choice(len(manifest.objects), size=n, replace=False))
-    return [manifest.objects[i] for i in picked]
+    picked = sorted(int(i) for i in rng.choice(len(pool), size=n, replace=False))
+    return [pool[i] for i in picked]
 
 
-def _floor_texture(manifest: Manifest, rng: np.random.Generator) -> dict:
+def _floor_texture(manifest: Manifest, section: ScenesSpec, rng: np.random.Generator) -> dict:
     """A procedural texture (kind, scale, two contrasting colours) or an image of the floor folder."""
     kind = PROCEDURAL_TEXTURES[int(rng.integers(len(PROCEDURAL_TEXTURES)))]
     h = float(rng.uniform(0, 1))
@@ -65,16 +102,16 @@ def _floor_texture(manifest: Manifest, rng: np.random.Generator) -> dict:
     # scale: pattern repeats per floor width; 4..12 keeps the pattern visible at 0.3-0.6 m.
     tex = {"kind": kind, "scale": round(float(rng.uniform(4.0, 12.0)), 6),
            "color1": [round(c, 6) for c in c1], "color2": [round(c, 6) for c in c2]}
-    folder = manifest.scenes.floor.textures
+    folder = section.floor.textures
     if folder != "procedural":
         images = texture_images(manifest.resolve(folder))
         tex = {**tex, "kind": "image", "scale": 1.0, "image": str(images[int(rng.integers(len(images)))].resolve())}
     return tex
 
 
-def _scene_lights(manifest: Manifest, rng: np.random.Generator) -> list[dict]:
+def _scene_lights(section: ScenesSpec, rng: np.random.Generator) -> list[dict]:
     """Four point lights, one per quadrant around the drop centre, within the manifest ranges."""
-    spec = manifest.scenes.lights
+    spec = section.lights
     lights = []
     for q in range(4):
         az = math.radians(90.0 * q + float(rng.uniform(10.0, 80.0)))
@@ -94,49 +131,64 @@ def _mass_kg(asset: ObjectAsset, density: float) -> float:
     return round(max(volume, 1e-9) * density, 9)
 
 
-def scene_spec(manifest: Manifest, scene_id: int, assets: dict[int, ObjectAsset]) -> dict:
+def scene_spec(manifest: Manifest, section: ScenesSpec, scene_id: int, assets: dict[int, ObjectAsset],
+               diameters: dict[int, float] | None = None) -> dict:
     """Everything one scene needs that does not depend on the simulation."""
-    seed = scene_seed(manifest.seed, scene_id)
-    density = manifest.scenes.physics.density_kg_m3
+    seed = scene_seed(manifest.seed, section.split, scene_id)
+    density = section.physics.density_kg_m3
+    if diameters is None:
+        diameters = {o.id: assets[o.id].diameter() for o in section_objects(manifest, section)}
     objects = [{"id": o.id, "name": object_name(o), "model": model_relpath(o.id), "material": draw_material(manifest, o),
-                "mass_kg": _mass_kg(assets[o.id], density)} for o in draw_scene_objects(manifest, scene_id)]
-    return {"scene_id": scene_id, "output": scene_output(scene_id), "seed": seed, "cycles_seed": cycles_seed(seed),
-            "objects": objects, "floor_texture": _floor_texture(manifest, rng_for(seed, "floor")),
-            "lights": _scene_lights(manifest, rng_for(seed, "lights"))}
+                "mass_kg": _mass_kg(assets[o.id], density)} for o in draw_scene_objects(manifest, scene_id, section, diameters)]
+    return {"scene_id": scene_id, "output": scene_output(section.split, scene_id), "seed": seed, "cycles_seed": cycles_seed(seed),
+            "objects": objects, "floor_texture": _floor_texture(manifest, section, rng_for(seed, "floor")),
+            "lights": _scene_lights(section, rng_for(seed, "lights"))}
 
 
 def plan_scene_jobs(manifest: Manifest, assets: dict[int, ObjectAsset] | None = None) -> list[Job]:
-    """One ``drop_scene`` job per group of ``scenes_per_job`` consecutive scenes (none without a scenes section)."""
-    sc = manifest.scenes
-    if sc is None:
+    """One ``drop_scene`` job per group of ``scenes_per_job`` consecutive scenes of each split
+    (none without a scenes section); job ids ``scenes/<split>/group_<g:06d>``."""
+    sections = scene_sections(manifest.scenes)
+    if not sections:
         return []
     if assets is None:
         assets = {o.id: load_object_asset(manifest, o) for o in manifest.objects}
-    width, height = sc.resolution
-    K = intrinsics_from_fov(width, height, sc.fov_deg)
-    render = asdict(manifest.render)
-    if sc.samples is not None:
-        render["samples"] = sc.samples
     jobs = []
-    for g, start in enumerate(range(0, sc.count, sc.scenes_per_job)):
-        job_id = f"scenes/group_{g:06d}"
-        scenes = [scene_spec(manifest, s, assets) for s in range(start, min(start + sc.scenes_per_job, sc.count))]
-        spec = {
-            "kind": "drop_scene",
-            "job_id": job_id,
-            "outputs": [s["output"] for s in scenes],
-            "nerfpose_version": __version__,
-            "seed": derive_seed(manifest.seed, job_id),
-            "camera": {"width": width, "height": height, "K": K.tolist(), "fov_x_deg": sc.fov_deg, "depth_scale": DEPTH_SCALE},
-            "views_per_scene": sc.views_per_scene,
-            "shell": asdict(sc.camera),
-            "floor": {"size_m": sc.floor.size_m, "tilt_deg": sc.floor.tilt_deg},
-            "physics": asdict(sc.physics),
-            "render": render,
-            "rgb_format": sc.rgb_format,  # None: by split name (formats.bop.rgb_format_for_split)
-            "scenes": scenes,
-        }
-        jobs.append(Job(job_id, "drop_scene", tuple(spec["outputs"]), spec, spec_hash(spec), len(scenes) * sc.views_per_scene))
+    for path, sc in sections:
+        width, height = sc.resolution
+        K = intrinsics_from_fov(width, height, sc.fov_deg)
+        render = asdict(manifest.render)
+        if sc.samples is not None:
+            render["samples"] = sc.samples
+        pool = section_objects(manifest, sc)
+        diameters = {o.id: assets[o.id].diameter() for o in pool}
+        groups = size_groups(sc, pool, diameters)
+        if min(len(g) for g in groups) < sc.physics.min_objects:
+            raise ValueError(f"{path}.size_groups: a group of {min(len(g) for g in groups)} object(s) is smaller than "
+                             f"{path}.physics.min_objects ({sc.physics.min_objects}); groups: {[[o.id for o in g] for g in groups]}")
+        shell = {**asdict(sc.camera), "radius_m": sc.camera.radius_range_m()}
+        for g, start in enumerate(range(0, sc.count, sc.scenes_per_job)):
+            job_id = f"scenes/{sc.split}/group_{g:06d}"
+            scenes = [scene_spec(manifest, sc, s, assets, diameters) for s in range(start, min(start + sc.scenes_per_job, sc.count))]
+            spec = {
+                "kind": "drop_scene",
+                "job_id": job_id,
+                "split": sc.split,
+                "outputs": [s["output"] for s in scenes],
+                "nerfpose_version": __version__,
+                "seed": derive_seed(manifest.seed, job_id),
+                "camera": {"width": width, "height": height, "K": K.tolist(), "fov_x_deg": sc.fov_deg, "depth_scale": DEPTH_SCALE},
+                "views_per_scene": sc.views_per_scene,
+                "shell": shell,
+                "size_groups": [[o.id for o in grp] for grp in groups],
+                "exposure": asdict(sc.exposure),
+                "floor": {"size_m": sc.floor.size_m, "tilt_deg": sc.floor.tilt_deg},
+                "physics": asdict(sc.physics),
+                "render": render,
+                "rgb_format": sc.rgb_format,  # None: by split name (formats.bop.rgb_format_for_split)
+                "scenes": scenes,
+            }
+            jobs.append(Job(job_id, "drop_scene", tuple(spec["outputs"]), spec, spec_hash(spec), len(scenes) * sc.views_per_scene))
     return jobs
 
 

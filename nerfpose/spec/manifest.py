@@ -251,7 +251,8 @@ class Manifest:
     capture: CaptureSpec = field(default_factory=CaptureSpec)
     render: RenderSpec = field(default_factory=RenderSpec)
     execution: ExecutionSpec = field(default_factory=ExecutionSpec)
-    scenes: ScenesSpec | None = None  # physics-dropped BOP scenes (spec/scenes.py)
+    # physics-dropped BOP scenes (spec/scenes.py): one section, or a list of them, one per split
+    scenes: ScenesSpec | list[ScenesSpec] | None = field(default=None, metadata={"min_len": 1})
     # Where the manifest file lives: relative paths resolve against it. Not a YAML key.
     base_dir: Path = field(default=Path("."), compare=False, repr=False, init=False)
     # Field path of each object after library expansion, for error messages. Not a YAML key.
@@ -370,7 +371,7 @@ def validate_resources(manifest: Manifest) -> None:
         if obj.mesh.file is not None and not manifest.resolve(obj.mesh.file).is_file():
             raise SchemaError(f"{where}.mesh.file", f"mesh file not found: {manifest.resolve(obj.mesh.file)}")
     check_texture_folder(manifest, manifest.capture.room.textures, "capture.room.textures")
-    validate_scenes(manifest.scenes, len(manifest.objects), lambda value, where: check_texture_folder(manifest, value, where))
+    validate_scenes(manifest.scenes, [o.id for o in manifest.objects], lambda value, where: check_texture_folder(manifest, value, where))
 
 
 def check_texture_folder(manifest: Manifest, value: str, where: str) -> None:

@@ -63,6 +63,20 @@ def _check_bounds(value: Any, meta: typing.Mapping, path: str) -> None:
             raise SchemaError(path, f"expected a number {sym} {meta[key]}, got {value!r}")
 
 
+def _takes_shape(tp: Any, data: Any) -> bool:
+    """Whether a union arm can hold data of this shape (mapping, list, or a scalar)."""
+    origin = get_origin(tp)
+    mapping = dataclasses.is_dataclass(tp) or tp is dict or origin is dict
+    sequence = origin in (list, tuple)
+    if tp is Any:
+        return True
+    if isinstance(data, dict):
+        return mapping
+    if isinstance(data, (list, tuple)):
+        return sequence
+    return not (mapping or sequence)
+
+
 def convert(tp: Any, data: Any, path: str, meta: typing.Mapping | None = None) -> Any:
     """Convert ``data`` to type ``tp`` or raise SchemaError naming ``path``."""
     meta = meta or {}
@@ -72,7 +86,10 @@ def convert(tp: Any, data: Any, path: str, meta: typing.Mapping | None = None) -
         if data is None and type(None) in args:
             return None
         errors = []
-        for arg in (a for a in args if a is not type(None)):
+        arms = [a for a in args if a is not type(None)]
+        # Only the arms that take data of this shape, so a mapping's error comes from the mapping arm.
+        arms = [a for a in arms if _takes_shape(a, data)] or arms
+        for arg in arms:
             try:
                 return convert(arg, data, path, meta)
             except SchemaError as exc:
