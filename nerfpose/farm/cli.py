@@ -1,4 +1,4 @@
-"""The ``nerfpose dataset`` verbs: build, validate, plan, verify, status."""
+"""The ``nerfpose dataset`` verbs: build, validate, plan, verify, status, stats."""
 
 from __future__ import annotations
 
@@ -58,9 +58,9 @@ def _cmd_plan(args) -> int:
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
-    print(f"{'job':<28} {'kind':<14} {'images':>7} {'est. time':>10}  spec")
+    print(f"{'job':<30} {'kind':<14} {'images':>7} {'est. time':>10}  spec")
     for r in rows:
-        print(f"{r['job_id']:<28} {r['kind']:<14} {r['images']:>7} {_hms(r['estimate_s']):>10}  {r['spec_hash']}")
+        print(f"{r['job_id']:<30} {r['kind']:<14} {r['images']:>7} {_hms(r['estimate_s']):>10}  {r['spec_hash']}")
     total = sum(r["estimate_s"] for r in rows)
     print(f"{len(rows)} jobs, {sum(r['images'] for r in rows)} images, about {_hms(total)} on one 2-core worker "
           f"(from the benchmark's per-view cost)")
@@ -93,14 +93,31 @@ def _cmd_status(args) -> int:
         print(json.dumps({"manifest": manifest, "jobs": rows}, indent=1))
     else:
         for r in rows:
-            print(f"{r['state']:<8} {r['job_id']:<28} {r['images']:>6} img  {r['reason']}")
+            print(f"{r['state']:<8} {r['job_id']:<30} {r['images']:>6} img  {r['reason']}")
         counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "pending", "failed")}
         print(f"{counts['done']} done, {counts['pending']} pending, {counts['failed']} failed ({manifest})")
     return 1 if any(r["state"] == "failed" for r in rows) else 0
 
 
+def _cmd_stats(args) -> int:
+    from pathlib import Path
+
+    from ..viz.stats import plot_stats
+    from .stats import dataset_stats, format_table
+
+    stats = dataset_stats(args.out)
+    summaries = [s.summary(args.min_box_px) for s in stats.values()]
+    png = plot_stats(stats, args.png or Path(args.out) / "stats.png", args.min_box_px)
+    if args.json:
+        print(json.dumps({"splits": summaries, "png": str(png)}, indent=1))
+    else:
+        print(format_table(summaries))
+        print(f"figures: {png}")
+    return 0
+
+
 def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentParser:
-    """Register ``dataset`` (build / validate / plan / verify / status) on ``subparsers``."""
+    """Register ``dataset`` (build / validate / plan / verify / status / stats) on ``subparsers``."""
     p = subparsers.add_parser("dataset", help="build and inspect datasets")
     ds = p.add_subparsers(dest="dataset_command", required=True)
     b = ds.add_parser("build", help="render a dataset from a manifest (resumes: only missing or changed jobs run)")
@@ -127,4 +144,10 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
     st.add_argument("out")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=_user_errors(_cmd_status))
+    sa = ds.add_parser("stats", help="per split: box sizes, visible fractions, exposure, objects per image, pose coverage")
+    sa.add_argument("out")
+    sa.add_argument("--png", help="where to draw the figures (default: OUT/stats.png)")
+    sa.add_argument("--min-box-px", type=int, default=24, help="box side the '>=min' column counts (default 24)")
+    sa.add_argument("--json", action="store_true", help="print the summaries as JSON instead of the table")
+    sa.set_defaults(func=_user_errors(_cmd_stats))
     return p
