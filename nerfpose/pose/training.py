@@ -82,6 +82,8 @@ class TrainConfig:
     rot_noise_deg: float = 15.0                 # std per Euler axis, object frame (MegaPose)
     xy_noise_m: float = 0.01                    # std of x and y in the camera frame (MegaPose)
     depth_noise: float = 0.05                   # std of log(z ratio)
+    perturbation_pool: int = 0                  # 0: a fresh perturbation every time (MegaPose); N > 0: N fixed
+                                                # perturbations per sample drawn once (a finite set to overfit)
     # coarse
     n_hypotheses: int = 5
     positive_rot_noise_deg: float = 10.0
@@ -274,6 +276,14 @@ class PoseTrainer:
         self.cache = RenderCache(cfg.render_cache_mb) if (cfg.stage == "coarse" and cfg.render_cache_mb > 0) else None
         self.rotations = coarse_rotations()
         self.history: list[dict] = []
+        self.pool = None
+        if cfg.stage == "refiner" and cfg.perturbation_pool > 0:
+            # drawn from its own generator so the pool does not depend on where training stops
+            pool_rng = np.random.default_rng([cfg.seed, 2])
+            T_gt = np.stack([s.T_cam_obj for s in samples.items])
+            flat = np.repeat(T_gt, cfg.perturbation_pool, axis=0)
+            self.pool = perturb_poses(flat, pool_rng, cfg.rot_noise_deg, cfg.xy_noise_m, cfg.depth_noise
+                                      ).reshape(len(samples), cfg.perturbation_pool, 4, 4)
 
     # sampling ---------------------------------------------------------------------------------
     def next_indices(self) -> list[int]:
@@ -349,7 +359,10 @@ class PoseTrainer:
 
     def refiner_loss_for(self, idx: list[int], timer: dict) -> torch.Tensor:
         batch = self.batch_inputs(idx, self.cfg.augment)
-        T0 = perturb_poses(batch["T_gt"], self.rng, self.cfg.rot_noise_deg, self.cfg.xy_noise_m, self.cfg.depth_noise)
+        if self.pool is not None:
+            T0 = self.pool[idx, self.rng.integers(self.cfg.perturbation_pool, size=len(idx))]
+        else:
+            T0 = perturb_poses(batch["T_gt"], self.rng, self.cfg.rot_noise_deg, self.cfg.xy_noise_m, self.cfg.depth_noise)
         loss, _ = self.refine(batch, T0, timer)
         return loss
 
@@ -502,10 +515,11 @@ def init_network(path: str | Path, stage: str) -> PoseNetwork:
 
 @torch.no_grad()
 def refiner_point_error(trainer: PoseTrainer, idx: list[int], n_draws: int = 4, seed: int = 1234,
-                        iterations: int | None = None) -> tuple[float, float]:
-    """Mean symmetric point distance (mean L1 over model points, metres) of perturbed ground-truth
-    poses before and after refinement by ``trainer.network``, over ``n_draws`` perturbations of each
-    sample in ``idx`` (no augmentation; the trainer's generators are not touched)."""
+                        iterations: int | None = None, use_pool: bool = False) -> tuple[float, float]:
+    """Mean symmetric point distance (mean absolute coordinate difference over model points, metres)
+    of perturbed ground-truth poses before and after refinement by ``trainer.network``, over
+    ``n_draws`` fresh perturbations of each sample in ``idx`` -- or, with ``use_pool``, over the
+    trainer's fixed perturbation pool. No augmentation; the trainer's generators are not touched."""
     net = trainer.network
     was_training = net.training
     net.eval()
@@ -516,9 +530,11 @@ def refiner_point_error(trainer: PoseTrainer, idx: list[int], n_draws: int = 4, 
     if iterations is not None:
         cfg.refiner_iterations = iterations
     try:
-        for _ in range(n_draws):
+        draws = range(trainer.pool.shape[1]) if use_pool else range(n_draws)
+        for d in draws:
             batch = trainer.batch_inputs(idx, augment=False)
-            T0 = perturb_poses(batch["T_gt"], rng, cfg.rot_noise_deg, cfg.xy_noise_m, cfg.depth_noise)
+            T0 = trainer.pool[idx, d] if use_pool else perturb_poses(batch["T_gt"], rng, cfg.rot_noise_deg,
+                                                                     cfg.xy_noise_m, cfg.depth_noise)
             _, T1 = trainer.refine(batch, T0, {"render": 0.0, "network": 0.0, "other": 0.0}, with_loss=False)
             T_gt = torch.as_tensor(batch["T_gt"], dtype=torch.float64)
             pts = torch.as_tensor(batch["points"], dtype=torch.float64)

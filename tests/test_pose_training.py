@@ -1,0 +1,178 @@
+"""Pose training on the smoke build: real mesh renders, real (narrow, 32 x 24) networks, no mocks.
+
+- a refiner trained briefly on one scene refines that scene's perturbed ground truth better than
+  before training (the untrained refiner returns its input: its last layer starts at zero). The
+  poses are a fixed set of perturbations: in the seconds a test may take, a from-scratch network
+  learns those, not yet the general correction (see nerfpose/pose/README.md);
+- a coarse network's loss falls on a fixed batch, below the loss of the best constant guess;
+- a run checkpointed and resumed gives exactly the losses of the uninterrupted run;
+- ``--init`` starts from an earlier run's weights, with a new optimizer at step 0;
+- bad input: one line naming it, exit 2, nothing written.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nerfpose.cli import main
+from nerfpose.pose.checkpoint import load_pose_checkpoint, read_pose_payload
+from nerfpose.pose.renderers import load_renderers
+from nerfpose.pose.samples import PoseObjectSamples
+from nerfpose.pose.training import PoseTrainer, TrainConfig, refiner_point_error
+
+CROP = (32, 24)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def data(smoke_build):
+    samples = PoseObjectSamples(smoke_build)
+    renderers = load_renderers(smoke_build, "mesh", obj_ids=samples.obj_ids)
+    return smoke_build, samples, renderers
+
+
+def _config(root, **kw) -> TrainConfig:
+    base = dict(dataset=str(root), backbone="narrow", crop_size=CROP, batch_size=4, steps=10, warmup_steps=1,
+                checkpoint_every=0)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_samples_are_the_visible_annotated_objects(data):
+    root, samples, _ = data
+    assert len(samples) > 0
+    for s in samples.items:
+        assert s.visib_fract >= 0.1
+        assert s.box[2] - s.box[0] >= 4 and s.box[3] - s.box[1] >= 4
+        # the ground-truth pose projects the model into (about) its visible box when unoccluded
+        if s.visib_fract > 0.99:
+            uvw = (s.T_cam_obj[:3, :3] @ samples.points[s.obj_id].T + s.T_cam_obj[:3, 3:]).T @ s.K.T
+            uv = uvw[:, :2] / uvw[:, 2:]
+            assert np.all(uv.min(0) > s.box[:2] - 2) and np.all(uv.max(0) < s.box[2:] + 2)
+    for oid in samples.obj_ids:
+        syms = samples.symmetries[oid]
+        assert np.allclose(syms[0], np.eye(4))  # identity first
+        assert samples.points[oid].shape == (500, 3)
+        assert np.ptp(samples.points[oid], axis=0).max() < samples.diameters[oid] * 1.01
+
+
+def test_refiner_trained_on_one_scene_reduces_its_pose_error(data):
+    root, all_samples, renderers = data
+    # the scene with the most objects of at least 8 px (the first such scene on a tie)
+    usable = PoseObjectSamples(root, min_box_px=8)
+    counts: dict[int, int] = {}
+    for s in usable.items:
+        counts[s.scene_id] = counts.get(s.scene_id, 0) + 1
+    scene = max(counts, key=counts.get)
+    samples = PoseObjectSamples(root, scene_ids=[scene], min_box_px=8)
+    # "It can learn": 4 fixed MegaPose perturbations (15 deg, 1 cm, 5 % depth) per object of the
+    # scene, refined in one iteration (three would triple the cost); the same poses before and after.
+    cfg = _config(root, stage="refiner", batch_size=6, steps=150, lr=1e-3, warmup_steps=10, seed=1,
+                  refiner_iterations=1, perturbation_pool=4, augment=False, scene_ids=[scene])
+    trainer = PoseTrainer(cfg, samples, renderers)
+    idx = list(range(len(samples)))
+    start, untrained = refiner_point_error(trainer, idx, use_pool=True)
+    assert untrained == pytest.approx(start, rel=1e-9)  # zero-initialised head: input returned
+    trainer.train(progress=False)
+    start2, trained = refiner_point_error(trainer, idx, use_pool=True)
+    assert start2 == pytest.approx(start, rel=1e-12)
+    assert trained < 0.7 * start, (start, trained)
+
+
+def test_coarse_loss_falls_on_a_fixed_batch(data):
+    root, samples, renderers = data
+    cfg = _config(root, stage="coarse", lr=1e-3, augment=False)
+    trainer = PoseTrainer(cfg, samples, renderers)
+    idx = [i % len(samples) for i in range(4)]
+    losses = [trainer.train_step(idx)["loss"] for _ in range(40)]
+    # 1 positive in 5: a constant guess of 0.2 costs the entropy H(0.2) = 0.500
+    h02 = -(0.2 * math.log(0.2) + 0.8 * math.log(0.8))
+    assert np.mean(losses[-8:]) < min(np.mean(losses[:4]), h02) - 0.1, losses
+    assert trainer.cache is not None and trainer.cache.hits > 0  # repeated negatives came from the cache
+
+
+def test_resume_gives_the_uninterrupted_losses(data, tmp_path):
+    root, samples, renderers = data
+    cfg = dict(stage="refiner", batch_size=4, augment=True, seed=3)
+    full = PoseTrainer(_config(root, steps=6, **cfg), samples, renderers)
+    full.train(progress=False)
+    first = PoseTrainer(_config(root, steps=3, **cfg), samples, renderers)
+    first.train(out_dir=tmp_path / "run", progress=False)
+    second = PoseTrainer(_config(root, steps=6, **cfg), samples, renderers)
+    second.load_resume(tmp_path / "run")
+    assert second.step == 3
+    second.train(progress=False)
+    a = [h["loss"] for h in full.history]
+    b = [h["loss"] for h in first.history] + [h["loss"] for h in second.history]
+    assert a == b  # exactly: same draws, same weights, same Adam state
+    for k, v in full.network.state_dict().items():
+        assert torch.equal(v, second.network.state_dict()[k]), k
+
+
+def test_cli_resume_and_init(data, tmp_path):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--renderer", "mesh", "--backbone", "narrow",
+              "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet"]
+    run = tmp_path / "coarse"
+    assert main(common + ["--stage", "coarse", "--steps", "2", "--out", str(run)]) == 0
+    assert main(common + ["--stage", "coarse", "--steps", "3", "--out", str(run), "--resume"]) == 0
+    ck = load_pose_checkpoint(run, device="cpu", head="coarse")
+    assert ck.step == 3 and ck.crop_size == CROP and ck.renderer_kind == "mesh"
+    assert ck.dataset["root"] == str(Path(root).resolve())
+    # --init: the earlier weights, step 0 and an optimizer without state
+    fine = tmp_path / "fine"
+    assert main(common + ["--stage", "coarse", "--steps", "0", "--init", str(run), "--out", str(fine)]) == 0
+    payload = read_pose_payload(fine)
+    assert payload["step"] == 0 and payload["optimizer"]["state"] == {}
+    assert payload["extra"]["init_from"] == str(run.resolve())
+    for k, v in ck.network.state_dict().items():
+        assert torch.equal(v, payload["network"][k]), k
+
+
+@pytest.mark.parametrize("case", ["split", "renderer", "stage", "init_stage", "init_file", "existing_run"])
+def test_bad_input_exits_2_naming_it(data, tmp_path, capsys, case):
+    root, _, _ = data
+    out = tmp_path / "run"
+    args = {"--dataset": str(root), "--stage": "refiner", "--renderer": "mesh", "--out": str(out), "--steps": "1"}
+    expect = {"split": "val/", "renderer": "--renderer 'phong'", "stage": "--stage 'detector'",
+              "init_stage": "expected a refiner checkpoint", "init_file": "not-a-ckpt.pt", "existing_run": "--resume"}[case]
+    extra = ["--backbone", "narrow", "--crop", "32", "24", "--quiet"]
+    if case == "split":
+        args["--split"] = "val"
+    elif case == "renderer":
+        args["--renderer"] = "phong"
+    elif case == "stage":
+        args["--stage"] = "detector"
+    elif case == "init_stage":
+        coarse = tmp_path / "coarse"
+        assert main(["pose", "train", "--dataset", str(root), "--stage", "coarse", "--renderer", "mesh", "--out",
+                     str(coarse), "--steps", "0", *extra]) == 0
+        args["--init"] = str(coarse)
+    elif case == "init_file":
+        bad = tmp_path / "not-a-ckpt.pt"
+        bad.write_bytes(b"not a checkpoint")
+        args["--init"] = str(bad)
+    elif case == "existing_run":
+        out.mkdir()
+        (out / "checkpoint.pt").write_bytes(b"earlier run")
+    capsys.readouterr()
+    before = sorted(p.name for p in tmp_path.iterdir())
+    rc = main(["pose", "train", *[x for kv in args.items() for x in kv], *extra])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and expect in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+    if case != "existing_run":
+        assert not out.exists()
