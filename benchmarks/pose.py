@@ -62,14 +62,14 @@ def pick_split(index: DatasetIndex) -> str:
 # -- checkpoints --------------------------------------------------------------------------------
 
 
-def train_small(dataset: str, stage: str, minutes: float, out_dir: Path, device: str) -> Path:
+def train_small(dataset: str, stage: str, minutes: float, out_dir: Path, device: str, threads: int) -> Path:
     """A narrow network trained on train_pbr with the mesh renderer (the benchmark's fallback)."""
     from nerfpose.pose.samples import PoseObjectSamples
     from nerfpose.pose.training import PoseTrainer, TrainConfig
 
     cfg = TrainConfig(dataset=str(dataset), split="train_pbr", stage=stage, renderer="mesh", backbone="narrow",
                       crop_size=(64, 48), batch_size=8, warmup_steps=20, steps=None, minutes=minutes,
-                      device=device, checkpoint_every=0)
+                      device=device, checkpoint_every=0, threads=threads)
     samples = PoseObjectSamples(dataset, "train_pbr", n_points=cfg.n_points)
     trainer = PoseTrainer(cfg, samples, load_renderers(dataset, "mesh", samples.obj_ids))
     summary = trainer.train(out_dir, progress=False)
@@ -209,7 +209,8 @@ def main(argv=None) -> int:
     ap.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default DATASET/nerf)")
     ap.add_argument("--split", default=None, help="default: test when the dataset has it, else train_pbr")
     ap.add_argument("--draws", type=int, default=2, help="perturbations per object for (a)")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "pose.json"))
@@ -228,9 +229,9 @@ def main(argv=None) -> int:
 
     coarse, refiner = args.coarse, args.refiner
     if coarse is None:
-        coarse = str(train_small(args.dataset, "coarse", args.train_minutes, work / "train_coarse", args.device))
+        coarse = str(train_small(args.dataset, "coarse", args.train_minutes, work / "train_coarse", args.device, args.threads))
     if refiner is None:
-        refiner = str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device))
+        refiner = str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))
 
     res = {"dataset": args.dataset, "split": split, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": refiner, "families": {str(k): v for k, v in families.items()},

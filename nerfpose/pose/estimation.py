@@ -105,7 +105,7 @@ class PoseEstimator:
 
     def __init__(self, coarse: PoseCheckpoint | None, refiner: PoseCheckpoint, renderers: dict,
                  iterations: int = 3, points: dict[int, np.ndarray] | None = None,
-                 batch_size: int = 32, max_points: int = 2000, seed: int = 0):
+                 batch_size: int = 104, max_points: int = 2000, seed: int = 0):
         check_checkpoints(coarse, refiner)
         if int(iterations) < 0:
             raise ValueError(f"iterations: expected >= 0, got {iterations}")
@@ -383,6 +383,8 @@ def add_estimate_parser(subparsers) -> None:
     p.add_argument("--viz", default=None, metavar="DIR", help="write one PNG per image (estimate | ground truth)")
     p.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default OUT/nerf)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda[:N] (default auto)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default torch's; 1 is fastest on a loaded machine)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run_estimate_cli)
 
@@ -391,9 +393,13 @@ def run_estimate_cli(args) -> int:
     """``nerfpose pose estimate``: 0 on success, 2 with one line naming the bad input."""
     import sys
 
-    if args.iterations < 0:
-        print(f"nerfpose pose estimate: error: --iterations {args.iterations}: expected >= 0", file=sys.stderr)
+    bad = (f"--iterations {args.iterations}: expected >= 0" if args.iterations < 0 else
+           f"--threads {args.threads}: expected >= 1" if args.threads is not None and args.threads < 1 else None)
+    if bad:
+        print(f"nerfpose pose estimate: error: {bad}", file=sys.stderr)
         return 2
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     try:
         s = estimate_dataset(args.dataset, args.split, args.renderer, args.coarse, args.refiner, args.out,
                              iterations=args.iterations, detections=args.detections, init_poses=args.init_poses,
