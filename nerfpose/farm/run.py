@@ -51,6 +51,12 @@ def is_complete(out_root: Path, job: Job) -> bool:
     return all(marker_matches(Path(out_root) / o, job.spec_hash) for o in job.outputs)
 
 
+def job_module(kind: str) -> str:
+    """The module a job's process runs: a ``blender_jobs`` module by its name (``nerf_capture``),
+    or any module by its dotted path (``nerfpose.nerf.train_job``: NeRF training needs no Blender)."""
+    return kind if "." in kind else f"blender_jobs.{kind}"
+
+
 def job_slug(job_id: str) -> str:
     return job_id.replace("/", "__")
 
@@ -102,7 +108,7 @@ def _attempt(out_root: Path, job: Job, threads: int, gpu_index: int | None, time
     log = log_path(out_root, job.job_id)
     log.parent.mkdir(exist_ok=True)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
-    cmd = [sys.executable, "-m", f"blender_jobs.{job.kind}", str(spec_file)]
+    cmd = [sys.executable, "-m", job_module(job.kind), str(spec_file)]
     start, views_seen, rc = time.monotonic(), 0, None
     try:
         with open(log, "w") as fh:

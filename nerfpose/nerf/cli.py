@@ -5,6 +5,7 @@ executes a parsed command and returns the exit code (0; 2 with a one-line error 
 file for a missing/changed dataset file or a bad checkpoint).
 
     nerfpose nerf train  --dataset OUT --object ID [--mode object|room] [--steps N | --minutes M] [--resume]
+    nerfpose nerf train-all --dataset OUT [--workers N] [--scheduler tcp://...] [--steps N] [--objects 1,2]
     nerfpose nerf eval   --checkpoint CKPT [--split test] [--sheet PNG] [--json FILE]
     nerfpose nerf render --checkpoint CKPT --out DIR [--split test | --orbit N] [--width W --height H --fov DEG]
 
@@ -104,6 +105,22 @@ def _cmd_train(args) -> int:
     print(f"done: step {trainer.step}, {trainer.train_seconds:.0f} s of training, test PSNR {res.mean_psnr:.2f} dB "
           f"(inside the mask, {len(res.psnr)} views); checkpoint {ckpt}")
     return 0
+
+
+def _cmd_train_all(args) -> int:
+    from ..farm.lock import BuildLockedError
+    from .train_all import train_all
+
+    try:
+        ids = [int(v) for v in args.objects.split(",")] if args.objects else None
+    except ValueError:
+        raise ValueError(f"--objects {args.objects!r}: expected comma-separated object ids") from None
+    try:
+        return train_all(args.dataset, workers=args.workers, scheduler=args.scheduler, steps=args.steps, object_ids=ids,
+                         mode=args.mode, seed=args.seed, timeout_s=args.timeout, retries=args.retries, quiet=args.quiet)
+    except BuildLockedError as exc:  # as dataset build: exit 3 while another run writes there
+        print(f"nerfpose nerf: error: {exc}", file=sys.stderr)
+        return 3
 
 
 def _load(args):
@@ -218,6 +235,21 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
                    help="override a config field, e.g. field.grid.log2_table_size=18 (repeatable)")
     common(t, with_dataset=False)
     t.set_defaults(func=run, nerf_func=_cmd_train)
+
+    a = sub.add_parser("train-all", help="train every captured object's NeRF as farm jobs (resumable), index them",
+                       description="One farm job per captured object (own process, marker with the spec hash, retries; "
+                                   "joblib or Dask). Checkpoints in OUT/nerf/obj_<id>/, index in OUT/nerf/index.json.")
+    a.add_argument("--dataset", required=True, metavar="OUT", help="dataset root (holds dataset.json)")
+    a.add_argument("--workers", type=int, default=1, help="objects trained at once (torch threads are shared out)")
+    a.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler instead")
+    a.add_argument("--steps", type=int, default=None, help="training steps per object (default from the preset)")
+    a.add_argument("--objects", default=None, metavar="ID,ID", help="only these objects (default: every captured one)")
+    a.add_argument("--mode", choices=("object", "room"), default="object", help="as for nerf train")
+    a.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    a.add_argument("--timeout", type=float, default=None, metavar="S", help="per-job time limit, seconds")
+    a.add_argument("--retries", type=int, default=1, help="retries of a failed job (default 1)")
+    a.add_argument("--quiet", action="store_true", help="print failures only")
+    a.set_defaults(func=run, nerf_func=_cmd_train_all)
 
     e = sub.add_parser("eval", help="PSNR and SSIM inside the object mask on a split, and a comparison sheet")
     e.add_argument("--checkpoint", required=True, metavar="CKPT")
