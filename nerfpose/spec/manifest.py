@@ -161,6 +161,9 @@ class CaptureSpec:
     splits: SplitsSpec = field(default_factory=SplitsSpec)
     room: RoomSpec = field(default_factory=RoomSpec)
     lights: LightsSpec = field(default_factory=LightsSpec)
+    # ids of the objects that get a NeRF capture (default: every object); e.g. opaque
+    # pretraining objects, rendered by the mesh renderer, need none
+    objects: list[int] | None = None
 
     def check(self, path: str) -> None:
         for i, v in enumerate(self.resolution):
@@ -253,6 +256,8 @@ class Manifest:
     execution: ExecutionSpec = field(default_factory=ExecutionSpec)
     # physics-dropped BOP scenes (spec/scenes.py): one section, or a list of them, one per split
     scenes: ScenesSpec | list[ScenesSpec] | None = field(default=None, metadata={"min_len": 1})
+    # settings of `nerfpose experiment` (checked by nerfpose/experiment/config.py); builds ignore them
+    experiment: dict | None = None
     # Where the manifest file lives: relative paths resolve against it. Not a YAML key.
     base_dir: Path = field(default=Path("."), compare=False, repr=False, init=False)
     # Field path of each object after library expansion, for error messages. Not a YAML key.
@@ -372,6 +377,10 @@ def validate_resources(manifest: Manifest) -> None:
             raise SchemaError(f"{where}.mesh.file", f"mesh file not found: {manifest.resolve(obj.mesh.file)}")
     check_texture_folder(manifest, manifest.capture.room.textures, "capture.room.textures")
     validate_scenes(manifest.scenes, [o.id for o in manifest.objects], lambda value, where: check_texture_folder(manifest, value, where))
+    ids = [o.id for o in manifest.objects]
+    for i, oid in enumerate(manifest.capture.objects or []):
+        if oid not in ids:
+            raise SchemaError(f"capture.objects[{i}]", f"unknown object id {oid} (expected one of: {', '.join(map(str, ids))})")
 
 
 def check_texture_folder(manifest: Manifest, value: str, where: str) -> None:
