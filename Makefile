@@ -10,8 +10,10 @@ MANIFEST  ?= manifests/default.yaml
 OUT       ?=
 WORKERS   ?= 1
 PYTEST_ARGS ?=
+EXPERIMENT ?= manifests/experiment.yaml
+EXPERIMENT_OUT ?= build/experiment
 
-.PHONY: venv dataset smoke test bench clean
+.PHONY: venv dataset smoke test bench experiment clean
 
 venv: $(STAMP)
 
@@ -26,6 +28,9 @@ dataset: $(STAMP)
 
 smoke: $(STAMP)
 	$(VENV)/bin/nerfpose dataset build manifests/smoke.yaml
+
+experiment: $(STAMP)
+	$(VENV)/bin/nerfpose experiment $(EXPERIMENT) --out $(EXPERIMENT_OUT) --workers $(WORKERS)
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)

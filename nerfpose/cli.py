@@ -21,6 +21,9 @@ def make_parser() -> argparse.ArgumentParser:
     from .pose import cli as pose_cli
 
     pose_cli.add_parser(sub)
+    from .experiment import cli as experiment_cli
+
+    experiment_cli.add_parser(sub)
     return parser
 
 

@@ -1,0 +1,65 @@
+"""The ``experiment:`` section of a manifest: what ``nerfpose experiment`` trains and tests.
+
+The rest of the manifest is an ordinary dataset manifest (``nerfpose dataset build`` reads it
+and ignores this section). Splits are named by the manifest's ``scenes`` sections; the
+materials compared (glass, metal) come from each test object's shader family.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..spec.schema import SchemaError, load_dataclass
+
+
+@dataclass(frozen=True)
+class NerfStepSpec:
+    steps: int = field(default=1500, metadata={"ge": 1})  # per object
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One training stage of both networks (coarse and refiner) on one split."""
+
+    split: str
+    renderer: str  # mesh | nerf
+    coarse_steps: int = field(default=200, metadata={"ge": 1})
+    refiner_steps: int = field(default=200, metadata={"ge": 1})
+
+    def check(self, path: str) -> None:
+        if self.renderer not in ("mesh", "nerf"):
+            raise SchemaError(f"{path}.renderer", f"expected 'mesh' or 'nerf', got {self.renderer!r}")
+
+
+@dataclass(frozen=True)
+class PoseSpec:
+    backbone: str = "resnet18"
+    crop: tuple[int, int] = (64, 48)
+    batch_size: int = field(default=8, metadata={"ge": 1})
+    seed: int = field(default=0, metadata={"ge": 0})
+    iterations: int = field(default=3, metadata={"ge": 0})  # refiner iterations at test time
+    device: str = "auto"
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    pretrain: StageSpec = field(default_factory=lambda: StageSpec("pretrain", "mesh"))
+    finetune: StageSpec = field(default_factory=lambda: StageSpec("train_pbr", "nerf", 100, 100))
+    test_split: str = "test"
+    nerf: NerfStepSpec = field(default_factory=NerfStepSpec)
+    pose: PoseSpec = field(default_factory=PoseSpec)
+    materials: tuple[str, ...] = ("glass", "metal")  # shader families reported apart
+    overlay_images: int = field(default=4, metadata={"ge": 0})  # test images per configuration on the sheet
+
+
+#: The paper's three rows: (name, renderer, trained networks).
+CONFIGURATIONS = (
+    ("MegaPose", "mesh", "pretrain"),
+    ("Ours", "nerf", "pretrain"),
+    ("Ours(f)", "nerf", "finetune"),
+)
+
+
+def parse_experiment(data: dict | None) -> ExperimentSpec:
+    """The manifest's ``experiment`` mapping (None: every default); errors name ``experiment.<field>``."""
+    return load_dataclass(ExperimentSpec, data or {}, "experiment")

@@ -1,0 +1,218 @@
+"""The experiment's tables, chart and overlay sheet, computed from the results CSVs.
+
+Per configuration and material, ``nerfpose eval`` (``eval.report.run_eval``) scores the
+configuration's results CSV on the test split restricted to that material's targets (a BOP
+targets file per material, written from the split's ground truth: every instance with
+``visib_fract`` >= 0.1), so each table cell is the BOP toolkit's pooled recall over exactly those
+targets. AR_BOP also gets a 95 % bootstrap interval over targets (image-object groups resampled
+with replacement) so a reader can judge the noise of a small test set.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..eval.report import BOX_RT_KEYS, POSE_KEYS, run_eval
+from .config import CONFIGURATIONS, ExperimentSpec
+
+VISIB_GT_MIN = 0.1
+BOOTSTRAP_SAMPLES = 1000
+_HEAD = {"AR_BOP": "AR_BOP", "AR_MSPD": "AR_MSPD", "AR_MSSD": "AR_MSSD", "AR_ADD": "AR_ADD", "AR_ADI": "AR_ADI",
+         "IoU25": "IoU25", "IoU50": "IoU50", "IoU75": "IoU75", "5deg2cm": "5°2cm", "5deg5cm": "5°5cm",
+         "10deg2cm": "10°2cm", "10deg5cm": "10°5cm"}
+
+
+def material_targets(dataset: Path, split: str, shaders: dict[int, str], materials) -> dict[str, list[dict]]:
+    """BOP19-style targets (``scene_id, im_id, obj_id, inst_count``) of the split per material, and ``all``."""
+    from ..formats import bop_read
+
+    out: dict[str, list[dict]] = {m: [] for m in (*materials, "all")}
+    for scene_id, scene in sorted(bop_read.read_split(str(dataset), split).items()):
+        for im_id, gts in sorted(scene.gt.items()):
+            counts: dict[int, int] = {}
+            for k, g in enumerate(gts):
+                if scene.gt_info[im_id][k]["visib_fract"] >= VISIB_GT_MIN:
+                    counts[g.obj_id] = counts.get(g.obj_id, 0) + 1
+            for obj_id, n in sorted(counts.items()):
+                t = {"scene_id": scene_id, "im_id": im_id, "obj_id": obj_id, "inst_count": n}
+                fam = shaders[obj_id].split("/", 1)[0]
+                if fam in out:
+                    out[fam].append(t)
+                out["all"].append(t)
+    return out
+
+
+def bootstrap_ar_bop(results_csv: str, dataset: Path, split: str, targets_path: str, n: int = BOOTSTRAP_SAMPLES,
+                     seed: int = 0) -> tuple[float, float] | None:
+    """95 % percentile interval of AR_BOP over image-object groups resampled with replacement."""
+    from ..eval import recall as RC
+    from ..eval.evaluate import EvalConfig, build_groups, build_object_model
+    from ..eval.report import load_ground_truth
+    from ..eval.results import read_results
+    from ..formats import bop_read
+
+    cfg = EvalConfig(visib_gt_min=VISIB_GT_MIN)
+    images = load_ground_truth(str(dataset), split, targets_path)
+    infos = bop_read.read_models_info(str(dataset))
+    obj_ids = sorted({g.obj_id for img in images for g in img.instances})
+    models = {o: build_object_model(o, bop_read.read_model_points(str(dataset), o), infos[o]) for o in obj_ids}
+    groups, _ = build_groups(read_results(results_csv), images, models, cfg)
+    groups = [g for g in groups if g.n_targets > 0]
+    if not groups:
+        return None
+    width = bop_read.read_camera(str(dataset)).width
+    mssd = lambda o: RC.MSSD_FRACTIONS * models[o].diameter  # noqa: E731
+    mspd = lambda o: RC.mspd_thresholds_px(width)  # noqa: E731
+    rng = np.random.default_rng(seed)
+    values = []
+    for _ in range(n):
+        pick = [groups[i] for i in rng.integers(0, len(groups), len(groups))]
+        values.append(0.5 * (RC.recall_curve(pick, "MSSD", mssd).average + RC.recall_curve(pick, "MSPD", mspd).average))
+    lo, hi = np.percentile(values, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def evaluate_configurations(dataset: Path, exp: ExperimentSpec, results: dict[str, str], shaders: dict[int, str],
+                            eval_dir: Path) -> dict:
+    """``{configuration: {material: eval.json + n_targets + AR_BOP_ci95}}`` (materials and ``all``)."""
+    eval_dir.mkdir(parents=True, exist_ok=True)
+    targets = material_targets(dataset, exp.test_split, shaders, exp.materials)
+    paths = {}
+    for mat, items in targets.items():
+        paths[mat] = eval_dir / f"targets_{mat}.json"
+        paths[mat].write_text(json.dumps(items, indent=1) + "\n")
+    tables: dict[str, dict] = {}
+    for cfg_name, csv in results.items():
+        tables[cfg_name] = {}
+        for mat, items in targets.items():
+            if not items:
+                continue
+            slug = Path(csv).stem
+            res = run_eval(csv, str(dataset), out_dir=str(eval_dir / slug / mat), split=exp.test_split,
+                           targets_path=str(paths[mat]), visib_gt_min=VISIB_GT_MIN, echo=False)
+            res["n_targets"] = int(sum(t["inst_count"] for t in items))
+            res["AR_BOP_ci95"] = bootstrap_ar_bop(csv, dataset, exp.test_split, str(paths[mat]))
+            tables[cfg_name][mat] = res
+    return tables
+
+
+def _pct(v) -> str:
+    return f"{100.0 * v:.1f}"
+
+
+def markdown(exp: ExperimentSpec, tables: dict, nerf: dict, seconds: dict, test_objects: dict[int, str]) -> str:
+    mats = [m for m in (*exp.materials, "all") if any(m in t for t in tables.values())]
+    cfgs = [c for c, _, _ in CONFIGURATIONS if c in tables]
+    lines = ["# Experiment: mesh vs NeRF vs fine-tuned NeRF on novel glass and metal objects", "",
+             "MegaPose = mesh renderer + pretrained networks; Ours = NeRF renderer + pretrained networks; "
+             "Ours(f) = NeRF renderer + networks fine-tuned on the glass/metal scenes. Recalls in %.", "",
+             "## 6D pose (average recall)", "",
+             "| Material | Method | " + " | ".join(_HEAD[k] for k in POSE_KEYS) + " | AR_BOP 95 % CI | Targets |",
+             "|" + "---|" * (len(POSE_KEYS) + 4)]
+    for m in mats:
+        for c in cfgs:
+            r = tables[c].get(m)
+            if r is None:
+                continue
+            ci = r.get("AR_BOP_ci95")
+            ci_s = f"{_pct(ci[0])}–{_pct(ci[1])}" if ci else "–"
+            lines.append(f"| {m} | {c} | " + " | ".join(_pct(r[k]) for k in POSE_KEYS) + f" | {ci_s} | {r['n_targets']} |")
+    lines += ["", "## 3D IoU and rotation/translation (recall)", "",
+              "| Material | Method | " + " | ".join(_HEAD[k] for k in BOX_RT_KEYS) + " |",
+              "|" + "---|" * (len(BOX_RT_KEYS) + 2)]
+    for m in mats:
+        for c in cfgs:
+            r = tables[c].get(m)
+            if r is not None:
+                lines.append(f"| {m} | {c} | " + " | ".join(_pct(r[k]) for k in BOX_RT_KEYS) + " |")
+    lines += ["", "## Per test object (AR_BOP, %)", "", "| Object | Shader | " + " | ".join(cfgs) + " | Targets |",
+              "|" + "---|" * (len(cfgs) + 3)]
+    for obj_id, shader in sorted(test_objects.items()):
+        row = [tables[c].get("all", {}).get("per_object", {}).get(str(obj_id)) for c in cfgs]
+        if all(r is None for r in row):
+            continue
+        n = next(r["n_targets"] for r in row if r is not None)
+        lines.append(f"| {obj_id} | {shader} | " + " | ".join(_pct(r["AR_BOP"]) if r else "–" for r in row) + f" | {n} |")
+    if nerf.get("psnr"):
+        lines += ["", "## NeRFs (test-view PSNR inside the mask, dB)", "",
+                  "| Object | PSNR | Training s |", "|---|---|---|"]
+        for o, p in sorted(nerf["psnr"].items(), key=lambda kv: int(kv[0])):
+            lines.append(f"| {o} | {p:.2f} | {nerf['train_seconds'][o]:.0f} |")
+    lines += ["", "## Time per step (s, as measured when the step ran)", "", "| Step | Seconds |", "|---|---|"]
+    lines += [f"| {k} | {v:.0f} |" for k, v in seconds.items()]
+    lines += ["", "Pictures: `ar_bop.png` (AR_BOP by configuration and material), `overlays.png` "
+              "(estimated contours beside ground truth, a few test images per configuration)."]
+    return "\n".join(lines) + "\n"
+
+
+def bar_chart(path: Path, exp: ExperimentSpec, tables: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mats = [m for m in exp.materials if any(m in t for t in tables.values())]
+    cfgs = [c for c, _, _ in CONFIGURATIONS if c in tables]
+    fig, ax = plt.subplots(figsize=(1.6 + 1.8 * len(mats), 3.2), dpi=100)
+    width = 0.8 / max(1, len(cfgs))
+    for i, c in enumerate(cfgs):
+        vals = [100 * tables[c][m]["AR_BOP"] if m in tables[c] else 0.0 for m in mats]
+        err = [[100 * (tables[c][m]["AR_BOP"] - tables[c][m]["AR_BOP_ci95"][0]) if tables[c].get(m, {}).get("AR_BOP_ci95") else 0 for m in mats],
+               [100 * (tables[c][m]["AR_BOP_ci95"][1] - tables[c][m]["AR_BOP"]) if tables[c].get(m, {}).get("AR_BOP_ci95") else 0 for m in mats]]
+        ax.bar(np.arange(len(mats)) + (i - (len(cfgs) - 1) / 2) * width, vals, width, yerr=np.maximum(err, 0),
+               capsize=3, label=c)
+    ax.set_xticks(np.arange(len(mats)), mats)
+    ax.set_ylabel("AR_BOP (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title("AR_BOP on novel test objects (95 % bootstrap CI)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def overlay_sheet(path: Path, viz: dict[str, str | None], n_images: int) -> bool:
+    """A grid: one row per configuration, the same first ``n_images`` test images in each."""
+    from PIL import Image, ImageDraw
+
+    dirs = {c: Path(v) for c, v in viz.items() if v and Path(v).is_dir()}
+    if not dirs or n_images == 0:
+        return False
+    common = sorted(set.intersection(*[{p.name for p in d.glob("*.png")} for d in dirs.values()]))[:n_images]
+    if not common:
+        return False
+    tiles = {c: [Image.open(d / name).convert("RGB") for name in common] for c, d in dirs.items()}
+    tw = max(im.width for row in tiles.values() for im in row)
+    th = max(im.height for row in tiles.values() for im in row)
+    label_h = 14
+    sheet = Image.new("RGB", (tw * len(common), (th + label_h) * len(dirs)), "white")
+    draw = ImageDraw.Draw(sheet)
+    for r, (c, row) in enumerate(tiles.items()):
+        y = r * (th + label_h)
+        draw.text((2, y + 1), f"{c}", fill="black")
+        for k, im in enumerate(row):
+            sheet.paste(im, (k * tw, y + label_h))
+            draw.text((k * tw + 60, y + 1), common[k].removesuffix(".png"), fill="grey")
+    sheet.save(path)
+    return True
+
+
+def write_report(out: Path, exp: ExperimentSpec, tables: dict, results: dict, viz: dict, nerf: dict,
+                 seconds: dict, shaders: dict[int, str]) -> dict:
+    test_objects = {int(o): shaders[int(o)] for t in tables.values() for r in t.values() for o in r.get("per_object", {})}
+    report = {"format": "nerfpose.experiment", "version": 1, "test_split": exp.test_split,
+              "configurations": [{"name": c, "renderer": r, "networks": t, "results": results.get(c)} for c, r, t in CONFIGURATIONS],
+              "materials": list(exp.materials), "test_objects": {str(k): v for k, v in sorted(test_objects.items())},
+              "tables": tables, "nerf": nerf, "seconds": {k: round(v, 3) for k, v in seconds.items()}}
+    md = markdown(exp, tables, nerf, seconds, test_objects)
+    (out / "experiment.md").write_text(md)
+    tmp = out / "experiment.json.tmp"
+    tmp.write_text(json.dumps(report, indent=1) + "\n")
+    os.replace(tmp, out / "experiment.json")
+    bar_chart(out / "ar_bop.png", exp, tables)
+    report["overlays"] = overlay_sheet(out / "overlays.png", viz, exp.overlay_images)
+    return report

@@ -1,0 +1,161 @@
+"""``nerfpose experiment``: the whole pipeline on a tiny manifest, its artefacts and tables, kill and
+resume, and the experiment section's checks. Real builds, NeRFs, pose runs and evaluations."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO, write_manifest
+
+CONFIGS = ("MegaPose", "Ours", "Ours(f)")
+SLUGS = ("mesh_pretrained", "nerf_pretrained", "nerf_finetuned")
+POSE_KEYS = ("AR_BOP", "AR_MSPD", "AR_MSSD", "AR_ADD", "AR_ADI")
+BOX_KEYS = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm")
+
+
+def tiny_experiment() -> dict:
+    """One glass fine-tuning object; a novel glass and a novel metal test object; one opaque
+    pretraining object. Everything at the smallest sizes that still exercise every step."""
+    section = {"split": "pretrain", "objects": [21], "count": 1, "scenes_per_job": 1, "objects_per_scene": [1, 2],
+               "views_per_scene": 2, "resolution": [48, 48], "fov_deg": 50,
+               "camera": {"box_px": [20, 36], "elevation_deg": [30, 70], "min_distance_m": 0.01}}
+    return {
+        "version": 1, "name": "tiny_experiment", "seed": 0,
+        "objects": [{"id": 1, "mesh": {"procedural": "beaker"}, "shader": "glass/clear"},
+                    {"id": 11, "mesh": {"procedural": "jar"}, "shader": "glass/tinted"},
+                    {"id": 12, "mesh": {"procedural": "bracket"}, "shader": "metal/brushed_aluminium"},
+                    {"id": 21, "mesh": {"procedural": "bowl"}, "shader": "diffuse/matte_plastic"}],
+        "capture": {"objects": [1, 11, 12], "resolution": [24, 24], "fov_deg": 40,
+                    "spheres": {"radii": [1.5, 2.0, 2.6], "unit": "diameter", "elevations_deg": [0, 40], "azimuths": 3},
+                    "splits": {"val": 0.0, "test": 0.2}},
+        "render": {"preset": "draft", "samples": 2, "denoise": False, "device": "cpu"},
+        "scenes": [section, {**section, "split": "train_pbr", "objects": [1]},
+                   {**section, "split": "test", "objects": [11, 12], "objects_per_scene": [2, 2]}],
+        "experiment": {"pretrain": {"split": "pretrain", "renderer": "mesh", "coarse_steps": 2, "refiner_steps": 2},
+                       "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1},
+                       "nerf": {"steps": 2}, "pose": {"backbone": "narrow", "crop": [32, 24], "batch_size": 2, "iterations": 1},
+                       "overlay_images": 2},
+    }
+
+
+def experiment(manifest: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "nerfpose.cli", "experiment", str(manifest), "--out", str(out), *extra],
+                          capture_output=True, text=True, cwd=REPO)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> tuple[Path, Path]:
+    """One uninterrupted run: (manifest, experiment folder)."""
+    tmp = tmp_path_factory.mktemp("experiment")
+    manifest = write_manifest(tmp / "tiny.yaml", tiny_experiment())
+    res = experiment(manifest, tmp / "ref")
+    assert res.returncode == 0, res.stdout + res.stderr
+    return manifest, tmp / "ref"
+
+
+def test_every_artefact_exists_and_every_cell_is_computed_from_the_results(reference):
+    from nerfpose.eval.report import run_eval
+
+    _, out = reference
+    for name in ("experiment.md", "experiment.json", "ar_bop.png", "overlays.png", "dataset/nerf/index.json"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    report = json.loads((out / "experiment.json").read_text())
+    assert [c["name"] for c in report["configurations"]] == list(CONFIGS)
+    assert report["test_objects"] == {"11": "glass/tinted", "12": "metal/brushed_aluminium"}
+    md = (out / "experiment.md").read_text()
+    for cfg, slug in zip(CONFIGS, SLUGS):
+        csv = out / "results" / f"{slug}.csv"
+        assert csv.is_file() and len(csv.read_text().splitlines()) > 1
+        for mat in ("glass", "metal", "all"):
+            cell = report["tables"][cfg][mat]
+            for key in POSE_KEYS + BOX_KEYS:
+                assert isinstance(cell[key], float) and 0.0 <= cell[key] <= 1.0 and not math.isnan(cell[key])
+            # recomputed here from the CSV and the targets file: the table holds exactly that
+            again = run_eval(str(csv), str(out / "dataset"), out_dir=str(out / "check" / slug / mat), split="test",
+                             targets_path=str(out / "eval" / f"targets_{mat}.json"), echo=False)
+            assert {k: again[k] for k in POSE_KEYS + BOX_KEYS} == {k: cell[k] for k in POSE_KEYS + BOX_KEYS}
+            lo, hi = cell["AR_BOP_ci95"]
+            assert lo <= cell["AR_BOP"] + 1e-9 and cell["AR_BOP"] <= hi + 1e-9
+            row = next(ln for ln in md.splitlines() if ln.startswith(f"| {mat} | {cfg} | "))
+            assert row.split(" | ")[2] == f"{100 * cell['AR_BOP']:.1f}"
+    # materials split the targets: glass + metal = all
+    targets = {m: json.loads((out / "eval" / f"targets_{m}.json").read_text()) for m in ("glass", "metal", "all")}
+    assert {t["obj_id"] for t in targets["glass"]} == {11} and {t["obj_id"] for t in targets["metal"]} == {12}
+    assert len(targets["glass"]) + len(targets["metal"]) == len(targets["all"]) > 0
+    # the NeRFs of every glass/metal object, none of the opaque one
+    nerfs = json.loads((out / "dataset" / "nerf" / "index.json").read_text())
+    assert [e["object_id"] for e in nerfs["objects"]] == [1, 11, 12]
+    index = json.loads((out / "dataset" / "dataset.json").read_text())
+    assert {o["id"]: o["capture"] is not None for o in index["objects"]} == {1: True, 11: True, 12: True, 21: False}
+    # fine-tuning started from the pretrained networks
+    import torch
+
+    for net in ("coarse", "refiner"):
+        payload = torch.load(out / "runs" / f"finetune_{net}" / "checkpoint.pt", map_location="cpu", weights_only=False)
+        assert payload["extra"]["init_from"] == str(out / "runs" / f"pretrain_{net}" / "checkpoint.pt")
+        assert payload["train_config"]["split"] == "train_pbr" and payload["train_config"]["renderer"] == "nerf"
+
+
+def _wait_for(cond, proc, timeout=300.0, what=""):
+    t0 = time.monotonic()
+    while not cond():
+        assert proc.poll() is None, f"the experiment ended before {what}"
+        assert time.monotonic() - t0 < timeout, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+def test_killed_during_nerf_and_finetuning_resumes_to_the_same_tables(reference, tmp_path):
+    manifest, ref = reference
+    out = tmp_path / "killed"
+    # the dataset is built as in the reference (the build's own resume is tested in test_farm.py)
+    out.mkdir()
+    shutil.copytree(ref / "dataset", out / "dataset", ignore=shutil.ignore_patterns("nerf"))
+    (out / "steps").mkdir()
+    shutil.copy(ref / "steps" / "build.json", out / "steps" / "build.json")
+    for stage, cond in (("nerf", lambda: any((out / "dataset" / ".work").glob("nerf__obj_*/nerf"))),
+                        ("finetune", lambda: (out / "logs" / "finetune_coarse.log").is_file())):
+        proc = subprocess.Popen([sys.executable, "-m", "nerfpose.cli", "experiment", str(manifest), "--out", str(out)],
+                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        _wait_for(cond, proc, what=f"{stage} to start")
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert not (out / "experiment.json").exists()
+    res = experiment(manifest, out)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "[build] up to date" in res.stdout and "[pretrain_coarse] up to date" in res.stdout
+    assert "[finetune_coarse] running" in res.stdout
+    a = json.loads((ref / "experiment.json").read_text())["tables"]
+    b = json.loads((out / "experiment.json").read_text())["tables"]
+    assert a == b
+
+
+def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp_path, capsys):
+    from nerfpose.cli import main
+
+    def experiment(manifest: Path, out: Path):  # in-process: these fail before any work
+        rc = main(["experiment", str(manifest), "--out", str(out)])
+        return subprocess.CompletedProcess([], rc, *capsys.readouterr())
+
+    data = tiny_experiment()
+    data["experiment"]["finetune"]["split"] = "train_glass"
+    res = experiment(write_manifest(tmp_path / "a.yaml", data), tmp_path / "a")
+    assert res.returncode == 2 and "experiment.finetune.split" in res.stderr and "'train_glass'" in res.stderr
+    data = tiny_experiment()
+    data["scenes"][2]["objects"] = [1, 12]  # object 1 is a fine-tuning object
+    res = experiment(write_manifest(tmp_path / "b.yaml", data), tmp_path / "b")
+    assert res.returncode == 2 and "experiment.test_split" in res.stderr and "objects [1]" in res.stderr and "novel" in res.stderr
+    data = tiny_experiment()
+    data["experiment"]["pose"]["iterations"] = -1
+    res = experiment(write_manifest(tmp_path / "c.yaml", data), tmp_path / "c")
+    assert res.returncode == 2 and "experiment.pose.iterations" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert not any((tmp_path / d).exists() for d in ("a", "b", "c"))
