@@ -24,7 +24,8 @@ def plot_stats(stats: dict[str, SplitStats], path: str | Path, min_box_px: int) 
     fig, axes = plt.subplots(len(rows), len(COLUMNS), figsize=(3.2 * len(COLUMNS), 2.6 * len(rows)), squeeze=False)
     for r, st in enumerate(rows):
         ax = axes[r]
-        ax[0].set_ylabel(f"{st.name}\n({len(st.mean_value)} images)")
+        # the row's name on its first drawn axes (the captures have no box sizes)
+        ax[2 if st.images_only else 0].set_ylabel(f"{st.name}\n({len(st.mean_value)} images)")
         if st.box_side_px:
             ax[0].hist(st.box_side_px, bins=20, color="tab:blue")
             ax[0].axvline(min_box_px, color="tab:red", ls="--", lw=1)
