@@ -169,6 +169,7 @@ def run_train_cli(args) -> int:
     (run / "summary.json").write_text(json.dumps({**summary, "device": str(trainer.device)}, indent=2) + "\n")
     if not args.quiet:
         print(f"done: step {summary['steps']}, {summary['s_per_step']:.3f} s per step (render {summary['render_s_per_step']:.3f}, "
-              f"network {summary['network_s_per_step']:.3f}, other {summary['other_s_per_step']:.3f}); "
+              f"network {summary['network_s_per_step']:.3f}, other {summary['other_s_per_step']:.3f}; CPU "
+              f"{summary['cpu_s_per_step']:.3f} s, render {summary['render_cpu_s_per_step']:.3f}); "
               f"last loss {summary['last_loss']}; checkpoint {run / 'checkpoint.pt'}")
     return 0

@@ -250,6 +250,33 @@ def to_chw(rgb: np.ndarray, device: torch.device) -> torch.Tensor:
 # -- the trainer -------------------------------------------------------------------------------
 
 
+class StepTimer:
+    """Seconds of one step per phase (render / network / other), wall clock and process CPU time
+    (all threads): on a shared machine the wall clock includes waiting for a core, CPU time does not."""
+
+    PHASES = ("render", "network", "other")
+
+    def __init__(self):
+        self.wall = dict.fromkeys(self.PHASES, 0.0)
+        self.cpu = dict.fromkeys(self.PHASES, 0.0)
+        self.start()
+
+    def start(self) -> None:
+        self._mark = (time.perf_counter(), time.process_time())
+
+    def lap(self, phase: str) -> None:
+        """Charge the time since the last mark to ``phase``."""
+        w, c = time.perf_counter(), time.process_time()
+        self.wall[phase] += w - self._mark[0]
+        self.cpu[phase] += c - self._mark[1]
+        self._mark = (w, c)
+
+    def record(self) -> dict:
+        """The phases' wall seconds, ``<phase>_cpu`` CPU seconds, and both totals."""
+        return {**self.wall, **{f"{k}_cpu": v for k, v in self.cpu.items()},
+                "seconds": sum(self.wall.values()), "cpu_seconds": sum(self.cpu.values())}
+
+
 class PoseTrainer:
     """Trains one PoseNetwork (``cfg.stage``) on ``samples`` with ``renderers`` ({obj id: renderer})."""
 
@@ -323,7 +350,7 @@ class PoseTrainer:
         return crop_images(images, K, K_crop, w, h).to(self.device)
 
     # refiner ----------------------------------------------------------------------------------
-    def refine(self, batch: dict, T_start: np.ndarray, timer: dict, with_loss: bool = True):
+    def refine(self, batch: dict, T_start: np.ndarray, timer: StepTimer, with_loss: bool = True):
         """``refiner_iterations`` render-and-compare updates from T_start; returns (mean loss or None, T_final)."""
         cfg, dev = self.cfg, self.device
         w, h = cfg.crop_size
@@ -336,28 +363,24 @@ class PoseTrainer:
         prev_boxes = batch["boxes"]
         losses = []
         for _ in range(cfg.refiner_iterations):
-            t0 = time.perf_counter()
             boxes = np.stack([safe_project_boxes(K[b:b + 1], T[b:b + 1], pts_np[b], prev_boxes[b:b + 1])[0]
                               for b in range(len(T))])
             prev_boxes = boxes
             K_crop = crop_cameras(K, boxes, w, h, cfg.crop_scale)
             obs = self.observed_crops(batch["images"], K, K_crop)
-            t1 = time.perf_counter()
+            timer.lap("other")
             rend = to_chw(render_crops(self.renderers, batch["obj_ids"], K_crop, T, w, h, self.cache), dev)
-            t2 = time.perf_counter()
+            timer.lap("render")
             out = self.network(obs, rend)
             T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
             K_crop_t = torch.as_tensor(K_crop, dtype=torch.float64, device=dev)
             if with_loss:
                 losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms))
             T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
-            t3 = time.perf_counter()
-            timer["other"] += t1 - t0
-            timer["render"] += t2 - t1
-            timer["network"] += t3 - t2
+            timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
 
-    def refiner_loss_for(self, idx: list[int], timer: dict) -> torch.Tensor:
+    def refiner_loss_for(self, idx: list[int], timer: StepTimer) -> torch.Tensor:
         batch = self.batch_inputs(idx, self.cfg.augment)
         if self.pool is not None:
             T0 = self.pool[idx, self.rng.integers(self.cfg.perturbation_pool, size=len(idx))]
@@ -384,11 +407,10 @@ class PoseTrainer:
         T = initial_poses(Rs, item.K, item.box, self.samples.points[item.obj_id])
         return T, labels, Rs
 
-    def coarse_logits(self, batch: dict, timer: dict):
+    def coarse_logits(self, batch: dict, timer: StepTimer):
         cfg, dev = self.cfg, self.device
         w, h = cfg.crop_size
         n = cfg.n_hypotheses
-        t0 = time.perf_counter()
         Ts, labels = [], []
         for item in batch["items"]:
             T, lab, _ = self.coarse_hypotheses(item)
@@ -398,17 +420,14 @@ class PoseTrainer:
         K_crop = crop_cameras(batch["K"], batch["boxes"], w, h, cfg.crop_scale)
         obs = self.observed_crops(batch["images"], batch["K"], K_crop).repeat_interleave(n, dim=0)
         obj_rep = [o for o in batch["obj_ids"] for _ in range(n)]
-        t1 = time.perf_counter()
+        timer.lap("other")
         rend = to_chw(render_crops(self.renderers, obj_rep, np.repeat(K_crop, n, axis=0), T, w, h, self.cache), dev)
-        t2 = time.perf_counter()
+        timer.lap("render")
         logits = self.network(obs, rend)
-        t3 = time.perf_counter()
-        timer["other"] += t1 - t0
-        timer["render"] += t2 - t1
-        timer["network"] += t3 - t2
+        timer.lap("network")
         return logits, torch.as_tensor(np.concatenate(labels), device=dev)
 
-    def coarse_loss_for(self, idx: list[int], timer: dict) -> torch.Tensor:
+    def coarse_loss_for(self, idx: list[int], timer: StepTimer) -> torch.Tensor:
         logits, labels = self.coarse_logits(self.batch_inputs(idx, self.cfg.augment), timer)
         return coarse_loss(logits, labels)
 
@@ -419,18 +438,15 @@ class PoseTrainer:
         idx = self.next_indices() if idx is None else idx
         for g in self.optimizer.param_groups:
             g["lr"] = self.lr_at(self.step)
-        timer = {"render": 0.0, "network": 0.0, "other": 0.0}
-        t_start = time.perf_counter()
+        timer = StepTimer()
         loss = (self.refiner_loss_for if self.cfg.stage == "refiner" else self.coarse_loss_for)(idx, timer)
-        t0 = time.perf_counter()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
-        timer["network"] += time.perf_counter() - t0
-        total = time.perf_counter() - t_start
+        timer.lap("network")
+        rec = {"step": self.step + 1, "loss": float(loss.detach()), **timer.record()}
         self.step += 1
-        self.elapsed += total
-        rec = {"step": self.step, "loss": float(loss.detach()), "seconds": total, **timer}
+        self.elapsed += rec["seconds"]
         self.history.append(rec)
         return rec
 
@@ -448,7 +464,8 @@ class PoseTrainer:
         total = cfg.steps if cfg.steps is not None else None
         bar = tqdm(total=total, initial=self.step, disable=not progress, unit="step", dynamic_ncols=True,
                    desc=f"pose {cfg.stage} ({cfg.renderer})")
-        sums = {"render": 0.0, "network": 0.0, "other": 0.0, "seconds": 0.0}
+        sums = dict.fromkeys(("render", "network", "other", "seconds", "render_cpu", "network_cpu", "other_cpu",
+                              "cpu_seconds"), 0.0)
         n = 0
         while not self.done():
             rec = self.train_step()
@@ -469,6 +486,8 @@ class PoseTrainer:
         out = {"steps": self.step, "steps_this_run": n, "elapsed_s": self.elapsed,
                "s_per_step": per["seconds"], "render_s_per_step": per["render"],
                "network_s_per_step": per["network"], "other_s_per_step": per["other"],
+               "cpu_s_per_step": per["cpu_seconds"], "render_cpu_s_per_step": per["render_cpu"],
+               "network_cpu_s_per_step": per["network_cpu"], "other_cpu_s_per_step": per["other_cpu"],
                "last_loss": self.history[-1]["loss"] if self.history else None}
         if self.cache is not None:
             out["render_cache"] = {"hits": self.cache.hits, "misses": self.cache.misses, "mb": self.cache.bytes / 2 ** 20}
@@ -535,7 +554,7 @@ def refiner_point_error(trainer: PoseTrainer, idx: list[int], n_draws: int = 4, 
             batch = trainer.batch_inputs(idx, augment=False)
             T0 = trainer.pool[idx, d] if use_pool else perturb_poses(batch["T_gt"], rng, cfg.rot_noise_deg,
                                                                      cfg.xy_noise_m, cfg.depth_noise)
-            _, T1 = trainer.refine(batch, T0, {"render": 0.0, "network": 0.0, "other": 0.0}, with_loss=False)
+            _, T1 = trainer.refine(batch, T0, StepTimer(), with_loss=False)
             T_gt = torch.as_tensor(batch["T_gt"], dtype=torch.float64)
             pts = torch.as_tensor(batch["points"], dtype=torch.float64)
             syms = torch.as_tensor(batch["syms"], dtype=torch.float64)
