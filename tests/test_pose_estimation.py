@@ -21,6 +21,7 @@ from nerfpose.pose.checkpoint import save_pose_checkpoint
 from nerfpose.pose.networks import PoseNetwork
 
 CROP = [32, 24]
+SPLIT = "test"  # the smoke build's held-out scenes
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +38,7 @@ def checkpoints(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
-def _gt(root: Path, split: str = "train_pbr") -> dict[tuple[int, int], list[dict]]:
+def _gt(root: Path, split: str = SPLIT) -> dict[tuple[int, int], list[dict]]:
     """scene_gt.json entries (mm) with their visib_fract, read straight from the files."""
     out = {}
     for sdir in sorted((root / split).iterdir()):
@@ -49,7 +50,7 @@ def _gt(root: Path, split: str = "train_pbr") -> dict[tuple[int, int], list[dict
 
 
 def _estimate(dataset: Path, ckpt: dict, out: Path, *extra: str, capsys=None) -> tuple[int, str]:
-    argv = ["pose", "estimate", "--dataset", str(dataset), "--split", "train_pbr", "--renderer", "mesh",
+    argv = ["pose", "estimate", "--dataset", str(dataset), "--split", SPLIT, "--renderer", "mesh",
             "--coarse", str(ckpt["coarse"]), "--refiner", str(ckpt["refiner"]), "--out", str(out),
             "--device", "cpu", "--quiet", *extra]
     rc = main(argv)
@@ -73,7 +74,7 @@ def test_pipeline_writes_a_csv_that_eval_scores(smoke_build, checkpoints, tmp_pa
     pictures = sorted(p.name for p in (tmp_path / "viz").iterdir())
     assert pictures == sorted({f"{s:06d}_{i:06d}.png" for s, i, _ in wanted})
 
-    assert main(["eval", str(out), "--dataset", str(smoke_build), "--split", "train_pbr",
+    assert main(["eval", str(out), "--dataset", str(smoke_build), "--split", SPLIT,
                  "--out", str(tmp_path / "eval")]) == 0
     scores = json.loads((tmp_path / "eval" / "eval.json").read_text())
     for k in ("AR_BOP", "AR_MSSD", "AR_MSPD", "AR_ADD", "AR_ADI", "IoU50"):
