@@ -7,7 +7,7 @@
 #   train_pbr - glass and metal objects: the fine-tuning set (the paper's 6000 images, here 48);
 #   test      - other glass and metal objects, none of them in train_pbr (novel objects).
 # NeRF captures for every glass/metal object (fine-tuning renders the train_pbr ones, testing
-# the novel ones); the diffuse objects need none (capture.objects).
+# the novel ones); the diffuse objects need none (capture: false).
 # The pretraining shapes are the fine-tuning shapes in plastic and ceramic: no test shape is
 # seen in any training split (the M12 nut is a larger relative of the M8 one).
 version: 1
@@ -29,13 +29,12 @@ objects:
   - {id: 15, mesh: {procedural: hex_nut, params: {width_across_flats: 0.019, thickness: 0.01, hole_diameter: 0.012}},
      shader: metal/chrome, name: hex_nut_m12}
   # opaque pretraining objects (pretrain)
-  - {id: 21, mesh: {procedural: beaker}, shader: diffuse/matte_plastic, name: beaker_plastic}
-  - {id: 22, mesh: {procedural: bottle}, shader: diffuse/glossy_plastic, name: bottle_plastic}
-  - {id: 23, mesh: {procedural: bowl}, shader: diffuse/ceramic, name: bowl_ceramic}
-  - {id: 24, mesh: {procedural: hex_nut}, shader: diffuse/matte_plastic, name: hex_nut_plastic}
-  - {id: 25, mesh: {procedural: rod}, shader: diffuse/glossy_plastic, name: rod_plastic}
+  - {id: 21, mesh: {procedural: beaker}, shader: diffuse/matte_plastic, name: beaker_plastic, capture: false}
+  - {id: 22, mesh: {procedural: bottle}, shader: diffuse/glossy_plastic, name: bottle_plastic, capture: false}
+  - {id: 23, mesh: {procedural: bowl}, shader: diffuse/ceramic, name: bowl_ceramic, capture: false}
+  - {id: 24, mesh: {procedural: hex_nut}, shader: diffuse/matte_plastic, name: hex_nut_plastic, capture: false}
+  - {id: 25, mesh: {procedural: rod}, shader: diffuse/glossy_plastic, name: rod_plastic, capture: false}
 capture:
-  objects: [1, 2, 3, 4, 5, 11, 12, 13, 14, 15]
   resolution: [96, 96]
   fov_deg: 40
   spheres:

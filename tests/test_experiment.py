@@ -33,8 +33,8 @@ def tiny_experiment() -> dict:
         "objects": [{"id": 1, "mesh": {"procedural": "beaker"}, "shader": "glass/clear"},
                     {"id": 11, "mesh": {"procedural": "jar"}, "shader": "glass/tinted"},
                     {"id": 12, "mesh": {"procedural": "bracket"}, "shader": "metal/brushed_aluminium"},
-                    {"id": 21, "mesh": {"procedural": "bowl"}, "shader": "diffuse/matte_plastic"}],
-        "capture": {"objects": [1, 11, 12], "resolution": [24, 24], "fov_deg": 40,
+                    {"id": 21, "mesh": {"procedural": "bowl"}, "shader": "diffuse/matte_plastic", "capture": False}],
+        "capture": {"resolution": [24, 24], "fov_deg": 40,
                     "spheres": {"radii": [1.5, 2.0, 2.6], "unit": "diameter", "elevations_deg": [0, 40], "azimuths": 3},
                     "splits": {"val": 0.0, "test": 0.2}},
         "render": {"preset": "draft", "samples": 2, "denoise": False, "device": "cpu"},
@@ -159,3 +159,21 @@ def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp
     assert res.returncode == 2 and "experiment.pose.iterations" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
     assert not any((tmp_path / d).exists() for d in ("a", "b", "c"))
+
+
+def test_dry_run_lists_done_steps_and_estimates_the_rest(reference, tmp_path, capsys):
+    from nerfpose.cli import main
+
+    manifest, ref = reference
+    assert main(["experiment", str(manifest), "--out", str(ref), "--dry-run"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = {ln.split()[0]: ln for ln in lines[1:-1]}
+    assert list(rows) == ["build", "nerf", "pretrain_coarse", "pretrain_refiner", "finetune_coarse", "finetune_refiner",
+                          "estimate_mesh_pretrained", "estimate_nerf_pretrained", "estimate_nerf_finetuned"]
+    assert all(" done " in ln for ln in rows.values())
+    fresh = tmp_path / "fresh"
+    assert main(["experiment", str(manifest), "--out", str(fresh), "--dry-run"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    build = next(ln for ln in lines if ln.startswith("build "))
+    assert "to run" in build and "farm jobs" in build
+    assert not fresh.exists()  # a dry run writes nothing

@@ -1,5 +1,5 @@
 """manifests/experiment.yaml: the paper's three splits, novel test objects, captures only where
-a NeRF is needed; and the manifest fields it needs (capture.objects, experiment)."""
+a NeRF is needed; and the manifest fields it needs (objects[].capture, experiment)."""
 
 from __future__ import annotations
 
@@ -39,15 +39,37 @@ def test_experiment_manifest_splits_objects_and_captures():
     assert not (seeds["pretrain"] & seeds["train_pbr"]) and not (seeds["train_pbr"] & seeds["test"])
 
 
-def test_capture_objects_must_be_known_ids(tmp_path):
-    data = smoke_data(capture={"objects": [1, 7]})
-    with pytest.raises(ManifestError) as exc:
-        load_manifest(write_manifest(tmp_path / "m.yaml", data))
-    assert "capture.objects[1]" in str(exc.value) and "unknown object id 7" in str(exc.value)
-    data = smoke_data(capture={"objects": [2]})
-    prep = prepare(write_manifest(tmp_path / "ok.yaml", data))
+def test_capture_false_skips_the_capture_and_nothing_else(tmp_path):
+    data = smoke_data()
+    data["objects"][0]["capture"] = False
+    prep = prepare(write_manifest(tmp_path / "m.yaml", data))
     assert [j.job_id for j in prep.jobs if j.kind == "nerf_capture"] == ["capture/obj_000002"]
-    # the capture spec (and so its hash) does not depend on which other objects are captured
     full = prepare(write_manifest(tmp_path / "all.yaml", smoke_data()))
-    hashes = {j.job_id: j.spec_hash for j in full.jobs}
-    assert all(hashes[j.job_id] == j.spec_hash for j in prep.jobs)
+    # the remaining capture and every scene group keep their specs (and so their hashes)
+    assert {j.job_id: j.spec_hash for j in prep.jobs} == {j.job_id: j.spec_hash for j in full.jobs if j.job_id != "capture/obj_000001"}
+    data["objects"][0]["capture"] = "no"
+    with pytest.raises(ManifestError) as exc:
+        load_manifest(write_manifest(tmp_path / "bad.yaml", data))
+    assert "objects[0].capture" in str(exc.value)
+
+
+# the libraries' real model counts: the paper manifest's scene sections list every id
+PAPER_LIBS = {"YCBV_MODELS": 21, "HOPE_MODELS": 28, "HB_MODELS": 33, "RUAPC_MODELS": 14, "TLESS_MODELS": 30}
+
+
+def test_paper_scale_experiment_manifest_validates_with_novel_test_objects(tmp_path, monkeypatch):
+    from test_manifest_libraries import bop_models_folder
+
+    from nerfpose.experiment.run import load_experiment, split_objects
+
+    for var, n in PAPER_LIBS.items():
+        bop_models_folder(tmp_path / var.lower() / "models", n)
+        monkeypatch.setenv(var, str(tmp_path / var.lower() / "models"))
+    manifest, exp = load_experiment(REPO / "manifests" / "experiment_paper.yaml")
+    assert exp.pose.crop == (320, 240) and exp.pose.backbone == "resnet34"
+    family = {o.id: o.shader.split("/")[0] for o in manifest.objects}
+    train, test, pre = (split_objects(manifest, s) for s in ("train_pbr", "test", "pretrain"))
+    assert {family[i] for i in pre} == {"diffuse"} and {family[i] for i in test} == {"glass", "metal"}
+    assert not set(train) & set(test) and all(i // 100 in (5, 7) for i in test)  # T-LESS held out
+    assert sum(sc.count * sc.views_per_scene for sc in manifest.scenes if sc.split == "train_pbr") == 6000
+    assert {o.id for o in manifest.objects if o.capture} == set(train) | set(test)

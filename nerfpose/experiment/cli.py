@@ -1,4 +1,4 @@
-"""``nerfpose experiment MANIFEST --out DIR [--workers N] [--scheduler tcp://...] [--until STEP]``.
+"""``nerfpose experiment MANIFEST --out DIR [--workers N] [--scheduler tcp://...] [--until STEP] [--dry-run]``.
 
 Bad input (a manifest error, an experiment section naming a split no scenes section writes,
 test objects that are also fine-tuning objects) is one line and exit code 2, before anything is
@@ -24,6 +24,8 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
     p.add_argument("--workers", type=int, default=1, help="farm workers for the build and the NeRFs")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler for those")
     p.add_argument("--until", choices=UNTIL, default=None, help="stop after this step")
+    p.add_argument("--dry-run", action="store_true",
+                   help="run nothing: list the steps, which are done, their work and estimated seconds")
     p.add_argument("--quiet", action="store_true", help="print errors only")
     p.set_defaults(func=run)
     return p
@@ -37,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
     from .steps import ExperimentError
 
     try:
+        if args.dry_run:
+            return _dry_run(args)
         run_experiment(args.manifest, args.out, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
                        until=args.until)
     except (SchemaError, DatasetError, FileNotFoundError) as exc:
@@ -48,4 +52,23 @@ def run(args: argparse.Namespace) -> int:
     except ExperimentError as exc:
         print(f"nerfpose experiment: {exc}", file=sys.stderr)
         return 1
+    return 0
+
+
+def _dry_run(args) -> int:
+    import datetime
+
+    from .run import describe_experiment
+
+    rows = describe_experiment(args.manifest, args.out)
+    width = max(len(r["work"]) for r in rows)
+    print(f"{'step':26s} {'state':7s} {'work':{width}s} {'estimate':>9s}  basis")
+    known = 0.0
+    for r in rows:
+        est = "-" if r["estimate_s"] is None else str(datetime.timedelta(seconds=round(r["estimate_s"])))
+        known += r["estimate_s"] or 0.0
+        print(f"{r['step']:26s} {r['state']:7s} {r['work']:{width}s} {est:>9s}  {r['basis']}")
+    unknown = [r["step"] for r in rows if r["estimate_s"] is None]
+    print(f"estimated {datetime.timedelta(seconds=round(known))} for the steps with a basis"
+          + (f"; not estimated: {', '.join(unknown)} (run once, or part-way, to measure)" if unknown else ""))
     return 0

@@ -142,87 +142,155 @@ def _estimate(out: Path, dataset: Path, cfg_name: str, renderer: str, coarse: st
     return {"results": str(csv), "viz": str(viz) if exp.overlay_images else None}
 
 
+class Step:
+    """One step: its name, the inputs its key hashes, and how to run it (``fn() -> result dict``)."""
+
+    def __init__(self, name: str, inputs: dict, fn: Callable[[], dict], work: str):
+        self.name, self.inputs, self.fn, self.work = name, inputs, fn, work
+
+
+def experiment_steps(manifest_path: Path, manifest, exp: ExperimentSpec, out: Path, steps: Steps, workers: int,
+                     scheduler: str | None, quiet: bool) -> list[Step]:
+    """Every step in order, with keys chained from the steps each consumes; paths are fixed
+    (``DIR/runs/<step>/checkpoint.pt``), so the list is known before anything runs."""
+    from ..farm.build import build
+    from ..nerf.train_all import load_nerf_index, train_all
+
+    dataset = out / "dataset"
+    shaders = {o.id: o.shader for o in manifest.objects}
+    captured = sorted(o.id for o in manifest.objects if o.capture and family(o.shader) in exp.materials)
+    result: list[Step] = []
+
+    def do_build() -> dict:
+        rc = build(manifest_path, dataset, workers=workers, scheduler=scheduler, progress=False)
+        if rc != 0:
+            raise ExperimentError(f"step build: some jobs failed; see {dataset / 'logs'} and rerun")
+        return {"dataset": str(dataset)}
+
+    build_inputs = {"manifest": _manifest_key(manifest_path)}
+    k_build = steps.key("build", build_inputs)
+    result.append(Step("build", build_inputs, do_build, "dataset build (captures and scenes)"))
+
+    def do_nerf() -> dict:
+        if train_all(dataset, workers=workers, scheduler=scheduler, steps=exp.nerf.steps, object_ids=captured,
+                     quiet=quiet) != 0:
+            raise ExperimentError(f"step nerf: some NeRFs failed; see {dataset / 'logs'}/nerf__obj_*.log and rerun")
+        idx = load_nerf_index(dataset)
+        return {"psnr": {str(e["object_id"]): e["test_psnr"] for e in idx["objects"]},
+                "train_seconds": {str(e["object_id"]): e["train_seconds"] for e in idx["objects"]}}
+
+    nerf_inputs = {"build": k_build, "steps": exp.nerf.steps, "objects": captured}
+    k_nerf = steps.key("nerf", nerf_inputs)
+    result.append(Step("nerf", nerf_inputs, do_nerf, f"{len(captured)} NeRFs x {exp.nerf.steps} steps"))
+
+    keys: dict[tuple[str, str], str] = {}
+    for stage_name, stage in (("pretrain", exp.pretrain), ("finetune", exp.finetune)):
+        for net in NETWORKS:
+            name = f"{stage_name}_{net}"
+            inputs = {"build": k_build, "stage": stage.__dict__, "pose": {**exp.pose.__dict__, "crop": list(exp.pose.crop)},
+                      "net": net}
+            if stage.renderer == "nerf":
+                inputs["nerf"] = k_nerf
+            init = None
+            if stage_name == "finetune":
+                inputs["init"] = keys[("pretrain", net)]
+                init = out / "runs" / f"pretrain_{net}" / "checkpoint.pt"
+            key = steps.key(name, inputs)
+            keys[(stage_name, net)] = key
+            n = stage.coarse_steps if net == "coarse" else stage.refiner_steps
+            result.append(Step(name, inputs, lambda name=name, stage=stage, net=net, key=key, init=init:
+                               _pose_train(out, dataset, name, stage, net, exp, key, init),
+                               f"pose train {net} on {stage.split} ({stage.renderer} renders), {n} steps x batch {exp.pose.batch_size}"))
+
+    for cfg_name, renderer, trained in CONFIGURATIONS:
+        slug = config_slug(cfg_name)
+        inputs = {"coarse": keys[(trained, "coarse")], "refiner": keys[(trained, "refiner")], "renderer": renderer,
+                  "iterations": exp.pose.iterations, "split": exp.test_split, "overlay": exp.overlay_images > 0}
+        if renderer == "nerf":
+            inputs["nerf"] = k_nerf
+        coarse, refiner = (str(out / "runs" / f"{trained}_{net}" / "checkpoint.pt") for net in NETWORKS)
+        result.append(Step(f"estimate_{slug}", inputs,
+                           lambda cfg_name=cfg_name, renderer=renderer, coarse=coarse, refiner=refiner:
+                           _estimate(out, dataset, cfg_name, renderer, coarse, refiner, exp),
+                           f"pose estimate on {exp.test_split}: {cfg_name} ({renderer} renderer, {trained} networks)"))
+    return result
+
+
+def _measured_rate(out: Path, step: Step) -> float | None:
+    """Seconds per unit of work this machine measured in an earlier (even partial) run, if any."""
+    try:
+        if step.name == "nerf":
+            idx = json.loads((out / "dataset" / "nerf" / "index.json").read_text())
+            rates = [e["train_seconds"] / max(1, e["steps"]) for e in idx["objects"]]
+            return sum(rates) / len(rates) if rates else None
+        if step.name.startswith(("pretrain_", "finetune_")):
+            return float(json.loads((out / "runs" / step.name / "summary.json").read_text())["s_per_step"])
+    except (OSError, ValueError, KeyError):
+        return None
+    return None
+
+
+def describe_experiment(manifest_path: str | Path, out_dir: str | Path) -> list[dict]:
+    """``--dry-run``: every step with its state (done or to run), its work and an estimate of its
+    seconds where there is a basis (the farm's estimate for the build; this machine's measured
+    rates from an earlier run of the same folder for NeRF and pose training; else none)."""
+    from ..farm.build import prepare
+    from ..farm.estimate import estimate_job_seconds
+    from ..farm.run import is_complete
+
+    manifest_path = Path(manifest_path).resolve()
+    manifest, exp = load_experiment(manifest_path)
+    out = Path(out_dir).resolve()
+    steps = Steps(out, lambda m: None, create=False)
+    rows = []
+    for st in experiment_steps(manifest_path, manifest, exp, out, steps, 1, None, True):
+        done = steps.done(st.name, steps.key(st.name, st.inputs)) is not None
+        est, basis = None, "no measured rate yet"
+        if done:
+            est, basis = 0.0, "done"
+        elif st.name == "build":
+            prep = prepare(manifest_path)
+            todo = [j for j in prep.jobs if not is_complete(out / "dataset", j)]
+            est, basis = sum(estimate_job_seconds(j) for j in todo), f"{len(todo)} farm jobs, dataset plan's estimate"
+        else:
+            rate = _measured_rate(out, st)
+            if rate is not None:
+                if st.name == "nerf":
+                    units = st.inputs["steps"] * len(st.inputs["objects"])
+                else:
+                    stage = exp.pretrain if st.name.startswith("pretrain") else exp.finetune
+                    units = stage.coarse_steps if st.name.endswith("coarse") else stage.refiner_steps
+                est, basis = rate * units, f"{rate:.3f} s per step measured here"
+        rows.append({"step": st.name, "state": "done" if done else "to run", "work": st.work,
+                     "estimate_s": None if est is None else round(est, 1), "basis": basis})
+    return rows
+
+
 def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int = 1, scheduler: str | None = None,
                    quiet: bool = False, until: str | None = None) -> dict:
-    """Run (or resume) every step; returns experiment.json's content (or the results so far with ``until``)."""
-    from ..farm.build import build
+    """Run (or resume) every step; returns experiment.json's content (empty when stopped by ``until``)."""
     from ..farm.lock import BuildLock
-    from ..nerf.train_all import load_nerf_index, train_all
     from .report import evaluate_configurations, write_report
 
     manifest_path = Path(manifest_path).resolve()
     manifest, exp = load_experiment(manifest_path)
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    dataset = out / "dataset"
     say: Callable[[str], None] = (lambda m: None) if quiet else (lambda m: print(m, flush=True))
     steps = Steps(out, say)
     shaders = {o.id: o.shader for o in manifest.objects}
-
-    def stop(name: str) -> bool:
-        return until == name
-
     with BuildLock(out):
-        def do_build() -> dict:
-            rc = build(manifest_path, dataset, workers=workers, scheduler=scheduler, progress=False)
-            if rc != 0:
-                raise ExperimentError(f"step build: {rc} — some jobs failed; see {dataset / 'logs'} and rerun")
-            return {"dataset": str(dataset)}
-
-        k_build, _ = steps.run("build", {"manifest": _manifest_key(manifest_path)}, do_build)
-        if stop("build"):
-            return {}
-
-        captured = sorted(i for i, s in shaders.items() if family(s) in exp.materials)
-
-        def do_nerf() -> dict:
-            if train_all(dataset, workers=workers, scheduler=scheduler, steps=exp.nerf.steps, object_ids=captured,
-                         quiet=quiet) != 0:
-                raise ExperimentError(f"step nerf: some NeRFs failed; see {dataset / 'logs'}/nerf__obj_*.log and rerun")
-            idx = load_nerf_index(dataset)
-            return {"psnr": {str(e["object_id"]): e["test_psnr"] for e in idx["objects"]},
-                    "train_seconds": {str(e["object_id"]): e["train_seconds"] for e in idx["objects"]}}
-
-        k_nerf, nerf = steps.run("nerf", {"build": k_build, "steps": exp.nerf.steps, "objects": captured}, do_nerf)
-        if stop("nerf"):
-            return {}
-
-        checkpoints: dict[tuple[str, str], str] = {}
-        keys: dict[tuple[str, str], str] = {}
-        for stage_name, stage in (("pretrain", exp.pretrain), ("finetune", exp.finetune)):
-            for net in NETWORKS:
-                name = f"{stage_name}_{net}"
-                inputs = {"build": k_build, "stage": stage.__dict__, "pose": {**exp.pose.__dict__, "crop": list(exp.pose.crop)},
-                          "net": net}
-                if stage.renderer == "nerf":
-                    inputs["nerf"] = k_nerf
-                init = None
-                if stage_name == "finetune":
-                    inputs["init"] = keys[("pretrain", net)]
-                    init = Path(checkpoints[("pretrain", net)])
-                key = steps.key(name, inputs)
-                _, res = steps.run(name, inputs, lambda: _pose_train(out, dataset, name, stage, net, exp, key, init))
-                checkpoints[(stage_name, net)], keys[(stage_name, net)] = res["checkpoint"], key
-            if stop(stage_name):
+        done: dict[str, dict] = {}
+        for st in experiment_steps(manifest_path, manifest, exp, out, steps, workers, scheduler, quiet):
+            _, done[st.name] = steps.run(st.name, st.inputs, st.fn)
+            if until and (st.name == until or st.name == f"{until}_refiner"
+                          or (until == "estimate" and st.name == "estimate_nerf_finetuned")):
                 return {}
-
-        results: dict[str, str] = {}
-        viz: dict[str, str | None] = {}
-        for cfg_name, renderer, trained in CONFIGURATIONS:
-            slug = config_slug(cfg_name)
-            inputs = {"coarse": keys[(trained, "coarse")], "refiner": keys[(trained, "refiner")], "renderer": renderer,
-                      "iterations": exp.pose.iterations, "split": exp.test_split, "overlay": exp.overlay_images > 0}
-            if renderer == "nerf":
-                inputs["nerf"] = k_nerf
-            _, res = steps.run(f"estimate_{slug}", inputs, lambda: _estimate(
-                out, dataset, cfg_name, renderer, checkpoints[(trained, "coarse")], checkpoints[(trained, "refiner")], exp))
-            results[cfg_name], viz[cfg_name] = res["results"], res["viz"]
-        if stop("estimate"):
-            return {}
-
+        results = {c: done[f"estimate_{config_slug(c)}"]["results"] for c, _, _ in CONFIGURATIONS}
+        viz = {c: done[f"estimate_{config_slug(c)}"]["viz"] for c, _, _ in CONFIGURATIONS}
         # The tables are recomputed from the results CSVs every time (seconds): they are never
         # stale, and a changed evaluation reads the same estimates.
-        tables = evaluate_configurations(dataset, exp, results, shaders, out / "eval")
-        report = write_report(out, exp, tables, results, viz, nerf, steps.seconds, shaders)
+        tables = evaluate_configurations(out / "dataset", exp, results, shaders, out / "eval")
+        report = write_report(out, exp, tables, results, viz, done["nerf"], steps.seconds, shaders)
     say(f"experiment: {out / 'experiment.md'}")
     return report

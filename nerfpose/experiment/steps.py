@@ -22,9 +22,10 @@ class ExperimentError(RuntimeError):
 
 
 class Steps:
-    def __init__(self, out_dir: Path, say: Callable[[str], None]):
+    def __init__(self, out_dir: Path, say: Callable[[str], None], create: bool = True):
         self.dir = Path(out_dir) / "steps"
-        self.dir.mkdir(parents=True, exist_ok=True)
+        if create:
+            self.dir.mkdir(parents=True, exist_ok=True)
         self.say = say
         self.seconds: dict[str, float] = {}  # measured time of each step (from its marker when skipped)
 

@@ -17,8 +17,7 @@ from .plan_scenes import plan_scene_jobs
 def plan(manifest: Manifest, assets: dict[int, ObjectAsset] | None = None) -> list[Job]:
     """Every job of a manifest: the captures in manifest order, then the scene groups."""
     assets = assets or {obj.id: load_object_asset(manifest, obj) for obj in manifest.objects}
-    captured = manifest.capture.objects
-    jobs = [plan_capture(manifest, obj, assets[obj.id]) for obj in manifest.objects if captured is None or obj.id in captured]
+    jobs = [plan_capture(manifest, obj, assets[obj.id]) for obj in manifest.objects if obj.capture]
     if manifest.scenes is not None:
         jobs += plan_scene_jobs(manifest, assets)
     return jobs

@@ -76,6 +76,9 @@ class ObjectSpec:
     mesh: MeshSpec | None = None
     library: LibrarySpec | None = None
     name: str | None = None
+    # false: no NeRF capture of this object (e.g. opaque pretraining objects: the mesh renderer
+    # draws them); it still appears in scenes and models/
+    capture: bool = True
 
     def check(self, path: str) -> None:
         if (self.mesh is None) == (self.library is None):
@@ -161,9 +164,6 @@ class CaptureSpec:
     splits: SplitsSpec = field(default_factory=SplitsSpec)
     room: RoomSpec = field(default_factory=RoomSpec)
     lights: LightsSpec = field(default_factory=LightsSpec)
-    # ids of the objects that get a NeRF capture (default: every object); e.g. opaque
-    # pretraining objects, rendered by the mesh renderer, need none
-    objects: list[int] | None = None
 
     def check(self, path: str) -> None:
         for i, v in enumerate(self.resolution):
@@ -315,7 +315,8 @@ def expand_libraries(manifest: "Manifest") -> None:
             info = folder / "models_info.json"
             mesh = MeshSpec(file=str(found[bop_id]), unit=lib.unit, models_info=str(info) if info.is_file() else None)
             expanded.append((f"{where} (obj_{bop_id:06d})",
-                             ObjectSpec(shader=obj.shader, id=lib.id_offset + bop_id, mesh=mesh, name=f"{prefix}_{bop_id:06d}")))
+                             ObjectSpec(shader=obj.shader, id=lib.id_offset + bop_id, mesh=mesh, name=f"{prefix}_{bop_id:06d}",
+                                        capture=obj.capture)))
     _check_unique_ids([(f"{where}.id", o.id) for where, o in expanded])
     object.__setattr__(manifest, "objects", [o for _, o in expanded])
     object.__setattr__(manifest, "object_origins", tuple(where for where, _ in expanded))
@@ -377,10 +378,6 @@ def validate_resources(manifest: Manifest) -> None:
             raise SchemaError(f"{where}.mesh.file", f"mesh file not found: {manifest.resolve(obj.mesh.file)}")
     check_texture_folder(manifest, manifest.capture.room.textures, "capture.room.textures")
     validate_scenes(manifest.scenes, [o.id for o in manifest.objects], lambda value, where: check_texture_folder(manifest, value, where))
-    ids = [o.id for o in manifest.objects]
-    for i, oid in enumerate(manifest.capture.objects or []):
-        if oid not in ids:
-            raise SchemaError(f"capture.objects[{i}]", f"unknown object id {oid} (expected one of: {', '.join(map(str, ids))})")
 
 
 def check_texture_folder(manifest: Manifest, value: str, where: str) -> None:
