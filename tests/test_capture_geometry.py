@@ -22,6 +22,7 @@ def marker_capture(tmp_path_factory):
     sphere.apply_translation(MARKER_AT)
     sphere.export(tmp / "marker.ply")
     data = smoke_data(
+        scenes=None,  # captures only: a 4 mm marker cannot be framed by the scene cameras
         objects=[{"id": 7, "mesh": {"file": "marker.ply", "unit": "m"}, "shader": "metal/copper"}],
         capture={"resolution": [64, 48], "fov_deg": 50,
                  "spheres": {"radii": [0.06, 0.08, 0.1], "unit": "m", "elevations_deg": [-50, -10, 30, 70], "azimuths": 3},
@@ -55,6 +56,7 @@ def wall_capture(tmp_path_factory):
     """Cameras on the equator at azimuths 0/90/180/270: each faces one wall squarely."""
     tmp = tmp_path_factory.mktemp("wall")
     data = smoke_data(
+        scenes=None,  # captures only
         objects=[{"id": 3, "mesh": {"procedural": "rod"}, "shader": "metal/chrome"}],
         capture={"resolution": [48, 32], "fov_deg": 60,
                  "spheres": {"radii": [1.5, 2.0, 2.6], "elevations_deg": [0], "azimuths": 4, "stagger": False},

@@ -119,7 +119,8 @@ def test_crash_is_retried_and_reported_while_others_complete(tmp_path):
     index = write_index(out, prep.manifest_path, prep.manifest, prep.jobs)
     assert [s["job_id"] for s in index["shards"]] == ["capture/obj_000001"]
     assert index["incomplete_jobs"] == ["capture/obj_000002"]
-    assert all(f["path"].startswith(("models/", "captures/obj_000001/", "records/")) for f in index["files"])
+    assert all(f["path"].startswith(("models/", "models_eval/", "captures/obj_000001/", "records/"))
+               or f["path"] in ("camera.json", "dataset_info.md") for f in index["files"])
     assert verify(out) == []
     # records list the complete capture's frames only
     frames = [json.loads(ln) for ln in (out / "records" / "nerf_frames.jsonl").read_text().splitlines()]
