@@ -158,7 +158,8 @@ def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str,
             row[k] = float(np.mean([e[k] for e in ests])) if ests else None
         row["n_targets"] = n
         per_fam[fam] = row
-    return {"split": split, "all": {k: ev[k] for k in METRICS}, "per_material": per_fam,
+    n_all = sum(r["n_targets"] for r in ev["per_object"].values())
+    return {"split": split, "all": {**{k: ev[k] for k in METRICS}, "n_targets": n_all}, "per_material": per_fam,
             "mean_per_object_s": s["mean_per_object"], "n_estimates": s["n_estimates"], "wall_s": wall,
             "csv": str(csv)}
 
@@ -170,7 +171,7 @@ def markdown(res: dict) -> str:
     L = [f"## Pose benchmark on `{res['dataset']}` (split `{res['split']}`, {res['device']}, "
          f"{res['threads']} torch threads)", ""]
     if res["split"] != "test":
-        L += ["Note: no held-out test split in this dataset; (b) runs on train_pbr, which the networks trained on.", ""]
+        L += [f"Note: split `{res['split']}` is not held out: networks trained here (or by default) saw these images.", ""]
     L += ["### (a) Refiner alone from perturbed ground truth: median error after 0 / 1 / 2 / 3 iterations", "",
           "| Renderer | Material | n | rotation (deg) | translation (cm) |", "|---|---|---|---|---|"]
     for r, rr in res["renderers"].items():
@@ -178,6 +179,8 @@ def markdown(res: dict) -> str:
             L.append(f"| {r} | {fam} | {a['n']} | {' / '.join(f'{v:.1f}' for v in a['rot_deg'])} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} |")
     L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
+          "Targets: ground truth with visib_fract >= 0.1 (eval's); every instance with visib_fract > 0 is estimated "
+          "and timed.", "",
           "| Renderer | Material | targets | " + " | ".join(METRICS) + " | render/hyp (ms) | render (s) | networks (s) | total (s) |",
           "|" + "---|" * (len(METRICS) + 7)]
     for r, rr in res["renderers"].items():
@@ -185,8 +188,7 @@ def markdown(res: dict) -> str:
             L.append(f"| {r} | skipped: {rr['skipped']} |" + " |" * (len(METRICS) + 5))
             continue
         p = rr["pipeline"]
-        rows = list(p["per_material"].items()) + [("all", {**p["all"], **{k: p["mean_per_object_s"][k] for k in p["mean_per_object_s"]},
-                                                         "n_targets": p["n_estimates"]})]
+        rows = list(p["per_material"].items()) + [("all", {**p["all"], **p["mean_per_object_s"]})]
         for fam, m in rows:
             L.append(f"| {r} | {fam} | {m['n_targets']} | " + " | ".join(f"{100 * m[k]:.1f}" for k in METRICS)
                      + f" | {1e3 * m['render_per_hypothesis_s']:.2f} | {m['render_s']:.3f} | {m['network_s']:.3f} | {m['total_s']:.3f} |")
