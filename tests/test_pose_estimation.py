@@ -133,3 +133,25 @@ def test_bad_input_exits_2_naming_it_and_writes_nothing(smoke_build, checkpoints
     assert len(lines) == 1 and named in lines[0], err
     assert not out.exists() and not (tmp_path / "viz").exists()
     assert not list(tmp_path.glob(".res.csv*"))
+
+
+def test_detections_file_with_the_gt_boxes_gives_the_gt_run(smoke_build, checkpoints, tmp_path, capsys):
+    """A COCO box [x, y, w + 1, h + 1] covers the same pixels as BOP's bbox_visib [x, y, w, h]
+    (pixel indices, w = x_max - x_min), so a detections file of those boxes reproduces the
+    --detections gt run; the detection score multiplies the coarse score."""
+    dets = [{"scene_id": s, "image_id": i, "category_id": g["obj_id"], "score": 0.5,
+             "bbox": [g["bbox_visib"][0], g["bbox_visib"][1], g["bbox_visib"][2] + 1, g["bbox_visib"][3] + 1]}
+            for (s, i), lst in sorted(_gt(smoke_build).items()) for g in lst if g["visib_fract"] > 0]
+    (tmp_path / "d.json").write_text(json.dumps(dets))
+    rc, err = _estimate(smoke_build, checkpoints, tmp_path / "gt.csv", capsys=capsys)
+    assert rc == 0, err
+    rc, err = _estimate(smoke_build, checkpoints, tmp_path / "det.csv", "--detections", str(tmp_path / "d.json"),
+                        capsys=capsys)
+    assert rc == 0, err
+    a = {(e.scene_id, e.im_id, e.obj_id): e for e in read_results(str(tmp_path / "gt.csv"))}
+    b = {(e.scene_id, e.im_id, e.obj_id): e for e in read_results(str(tmp_path / "det.csv"))}
+    assert a.keys() == b.keys() and len(a) == len(dets)
+    for k in a:
+        np.testing.assert_allclose(b[k].R, a[k].R, atol=1e-9)
+        np.testing.assert_allclose(b[k].t, a[k].t, atol=1e-9)
+        assert b[k].score == pytest.approx(0.5 * a[k].score)
