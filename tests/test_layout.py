@@ -8,6 +8,8 @@ circle hidden in a function-local import is found too.
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 from conftest import REPO
@@ -162,3 +164,12 @@ def test_each_package_says_what_it_holds_and_may_import():
         assert "May import" in doc, f"nerfpose/{name}/__init__.py: the docstring does not say what it may import"
     loose = sorted(p.name for p in PACKAGE.glob("*.py") if p.name not in ("__init__.py", "cli.py"))
     assert not loose, f"loose modules beside the packages: {loose}"
+
+
+def test_building_the_cli_parser_imports_no_torch_or_bpy():
+    # every `nerfpose ...` call builds the whole parser: a heavy import there slows every verb
+    # (a build that should refuse at the lock reached it seconds late once torch was imported here)
+    code = ("import sys, nerfpose.cli as c; c.make_parser(); "
+            "print(sorted(m for m in ('torch', 'torchvision', 'bpy') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

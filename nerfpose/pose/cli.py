@@ -1,7 +1,7 @@
 """``nerfpose pose train|estimate``.
 
 ``add_parser(subparsers)`` registers ``pose`` on the main parser's sub-parsers; each verb has its
-own ``add_*_parser`` and run function (train here, estimate in nerfpose/pose/estimation.py).
+own ``add_*_parser`` and run function; the work itself lives in training.py and estimation.py.
 
     nerfpose pose train --dataset OUT --stage coarse|refiner --renderer mesh|nerf --out RUN
                         [--init CKPT | --resume] [--steps N | --minutes M] [--backbone B]
@@ -30,8 +30,6 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
                               description="Render-and-compare 6D pose estimation (MegaPose-style, NeRF or mesh renderer).")
     verbs = p.add_subparsers(dest="pose_command", required=True)
     add_train_parser(verbs)
-    from .estimation import add_estimate_parser
-
     add_estimate_parser(verbs)
     return p
 
@@ -172,4 +170,64 @@ def run_train_cli(args) -> int:
               f"network {summary['network_s_per_step']:.3f}, other {summary['other_s_per_step']:.3f}; CPU "
               f"{summary['cpu_s_per_step']:.3f} s, render {summary['render_cpu_s_per_step']:.3f}); "
               f"last loss {summary['last_loss']}; checkpoint {run / 'checkpoint.pt'}")
+    return 0
+
+
+# -- pose estimate ------------------------------------------------------------------------------
+
+
+def add_estimate_parser(subparsers) -> None:
+    """Register ``estimate`` on the ``pose`` verb's sub-parsers."""
+    p = subparsers.add_parser(
+        "estimate", help="estimate object poses in a split's images (coarse + refiner), write a BOP19 CSV",
+        description="Render-and-compare pose estimation: per object box, 104 coarse hypotheses scored by the "
+                    "coarse network, the best refined --iterations times; or, with --init-poses, the given poses "
+                    "refined. Writes a BOP19 results CSV that `nerfpose eval` scores.")
+    p.add_argument("--dataset", required=True, metavar="OUT", help="dataset root (dataset.json, models/, <split>/)")
+    p.add_argument("--split", default="test", help="split folder of the images (default test)")
+    p.add_argument("--renderer", required=True, choices=("mesh", "nerf"), help="what renders the hypotheses")
+    p.add_argument("--coarse", default=None, metavar="CKPT", help="coarse run folder or checkpoint.pt")
+    p.add_argument("--refiner", required=True, metavar="CKPT", help="refiner run folder or checkpoint.pt")
+    p.add_argument("--iterations", type=int, default=3, help="refiner iterations (default 3)")
+    p.add_argument("--detections", default="gt", metavar="gt|FILE",
+                   help="'gt' (bbox_visib of annotated objects with visib_fract > 0) or a BOP/COCO detections JSON")
+    p.add_argument("--init-poses", default=None, metavar="CSV",
+                   help="BOP19 results CSV of initial poses: skip the coarse stage and refine these")
+    p.add_argument("--out", required=True, metavar="results.csv", help="the BOP19 results CSV to write")
+    p.add_argument("--viz", default=None, metavar="DIR", help="write one PNG per image (estimate | ground truth)")
+    p.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default OUT/nerf)")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda[:N] (default auto)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default torch's; 1 is fastest on a loaded machine)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run_estimate_cli)
+
+
+def run_estimate_cli(args) -> int:
+    """``nerfpose pose estimate``: 0 on success, 2 with one line naming the bad input."""
+    import torch
+
+    from .errors import PoseInputError
+    from .estimation import estimate_dataset
+
+    bad = (f"--iterations {args.iterations}: expected >= 0" if args.iterations < 0 else
+           f"--threads {args.threads}: expected >= 1" if args.threads is not None and args.threads < 1 else None)
+    if bad:
+        print(f"nerfpose pose estimate: error: {bad}", file=sys.stderr)
+        return 2
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    try:
+        s = estimate_dataset(args.dataset, args.split, args.renderer, args.coarse, args.refiner, args.out,
+                             iterations=args.iterations, detections=args.detections, init_poses=args.init_poses,
+                             viz_dir=args.viz, nerf_root=args.nerf_root, device=args.device,
+                             progress=not args.quiet)
+    except PoseInputError as exc:
+        print(f"nerfpose pose estimate: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    m = s["mean_per_object"]
+    if not args.quiet:
+        print(f"{s['out']}: {s['n_estimates']} estimates in {s['n_images']} images ({s['renderer']} renderer, "
+              f"{s['device']}); per object {m['total_s']:.3f} s (render {m['render_s']:.3f} s, "
+              f"{1e3 * m['render_per_hypothesis_s']:.2f} ms per hypothesis; networks {m['network_s']:.3f} s)")
     return 0
