@@ -7,6 +7,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py and 
                         [--init CKPT | --resume] [--steps N | --minutes M] [--backbone B]
                         [--crop W H] [--batch-size B] [--lr LR] [--seed S] [--device D]
                         [--threads T] [--nerf-root DIR] [--scenes ID ...] [--checkpoint-every N] [--quiet]
+                        [--source scenes|synthetic|mixed] [--synthetic-fraction F]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
 unknown renderer, an existing run without --resume) is one line naming it and exit code 2, before
@@ -63,6 +64,10 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default OUT/nerf)")
     p.add_argument("--scenes", type=int, nargs="+", default=None, metavar="ID", help="train on these scene ids only")
+    p.add_argument("--source", default=None, help="scenes (default: the split's object instances) | synthetic (made "
+                   "on the fly: mesh with a random albedo over windows of the dataset's images) | mixed")
+    p.add_argument("--synthetic-fraction", type=float, default=None,
+                   help="with --source mixed: probability that a sample is synthetic (default 0.5)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -83,6 +88,7 @@ def train_config_from_args(args):
     overrides = {"backbone": args.backbone, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
                  "checkpoint_every": args.checkpoint_every,
+                 "source": args.source, "synthetic_fraction": args.synthetic_fraction,
                  "crop_size": tuple(args.crop) if args.crop else None}
     for k, v in overrides.items():
         if v is not None:

@@ -24,6 +24,12 @@ to its renderer in one ``render_batch`` call. A render cache keyed by (object, p
 serves repeated coarse negatives (the same sample, hypothesis and box give the same render every
 epoch); refiner inputs are freshly perturbed every time and never repeat, so it is off there.
 
+Training data (``source``): ``scenes`` — the split's object instances; ``synthetic`` — samples
+made on the fly (``synthetic.SyntheticSamples``: a random object at a random pose in the dataset's
+camera, mesh-rendered with a random albedo over a random window of the dataset's own images);
+``mixed`` — each sample of a batch synthetic with probability ``synthetic_fraction``. Synthetic
+samples are drawn from the run's numpy generator, so they too resume exactly.
+
 Exact resume: a checkpoint stores the weights, Adam's state, the numpy generator (perturbations,
 sampling), the torch generator (augmentation), the epoch permutation and position in it, and the
 elapsed time; continuing from it gives the same losses as never stopping.
@@ -53,6 +59,7 @@ from .samples import ObjectSample, PoseObjectSamples
 from .update import apply_refiner_update
 
 STAGES = ("coarse", "refiner")
+SOURCES = ("scenes", "synthetic", "mixed")
 RENDERERS = ("mesh", "nerf")
 
 
@@ -66,6 +73,8 @@ class TrainConfig:
     renderer: str = "mesh"                      # mesh | nerf
     nerf_root: str | None = None                # default DATASET/nerf
     scene_ids: list[int] | None = None          # restrict to these scenes (None = all)
+    source: str = "scenes"                      # scenes | synthetic | mixed (module docstring)
+    synthetic_fraction: float = 0.5             # mixed: probability that a sample is synthetic
     backbone: str = "resnet34"                  # resnet34 | resnet18 | narrow
     crop_size: tuple[int, int] = (64, 48)       # (width, height); MegaPose: 320 x 240
     crop_scale: float = 1.4                     # box growth of the crop camera
@@ -116,6 +125,12 @@ class TrainConfig:
             raise PoseInputError(f"--steps {self.steps}: expected >= 0")
         if self.minutes is not None and self.minutes <= 0:
             raise PoseInputError(f"--minutes {self.minutes}: expected > 0")
+        if self.source not in SOURCES:
+            raise PoseInputError(f"--source {self.source!r}: expected one of {SOURCES}")
+        if not 0.0 <= self.synthetic_fraction <= 1.0:
+            raise PoseInputError(f"--synthetic-fraction {self.synthetic_fraction}: expected a probability in [0, 1]")
+        if self.source != "scenes" and self.perturbation_pool > 0:
+            raise PoseInputError("perturbation_pool: only with --source scenes (synthetic samples never repeat)")
         if self.n_hypotheses < 2:
             raise PoseInputError(f"n_hypotheses {self.n_hypotheses}: expected >= 2 (one positive, negatives)")
 
@@ -303,6 +318,11 @@ class PoseTrainer:
         self.cache = RenderCache(cfg.render_cache_mb) if (cfg.stage == "coarse" and cfg.render_cache_mb > 0) else None
         self.rotations = coarse_rotations()
         self.history: list[dict] = []
+        self.synthetic = None
+        if cfg.source != "scenes":
+            from .synthetic import SyntheticSamples
+
+            self.synthetic = SyntheticSamples(samples)
         self.pool = None
         if cfg.stage == "refiner" and cfg.perturbation_pool > 0:
             # drawn from its own generator so the pool does not depend on where training stops
@@ -313,15 +333,16 @@ class PoseTrainer:
                                       ).reshape(len(samples), cfg.perturbation_pool, 4, 4)
 
     # sampling ---------------------------------------------------------------------------------
-    def next_indices(self) -> list[int]:
-        """The next batch of sample indices: epochs of random permutations, wrapping mid-batch."""
+    def next_indices(self, n: int | None = None) -> list[int]:
+        """The next ``n`` (default a batch) sample indices: epochs of random permutations, wrapping mid-batch."""
+        n = self.cfg.batch_size if n is None else n
         out = []
-        while len(out) < self.cfg.batch_size:
+        while len(out) < n:
             if self.pos >= len(self.perm):
                 self.epoch += 1
                 self.perm = self.rng.permutation(len(self.samples))
                 self.pos = 0
-            take = min(self.cfg.batch_size - len(out), len(self.perm) - self.pos)
+            take = min(n - len(out), len(self.perm) - self.pos)
             out.extend(int(i) for i in self.perm[self.pos:self.pos + take])
             self.pos += take
         return out
@@ -330,15 +351,31 @@ class PoseTrainer:
         return self.cfg.lr * min(1.0, (step + 1) / max(1, self.cfg.warmup_steps))
 
     # inputs -----------------------------------------------------------------------------------
-    def batch_inputs(self, idx: list[int], augment: bool) -> dict:
+    def batch_inputs(self, idx: list[int], augment: bool, n_synthetic: int = 0) -> dict:
+        """The batch of samples ``idx`` followed by ``n_synthetic`` synthetic ones (drawn now).
+        ``observe(K_crop)`` gives every sample's observed crop at crop cameras ``K_crop``."""
         items = [self.samples[i] for i in idx]
-        images = torch.stack([self.samples.image(s.image) for s in items])
-        if augment:
+        images = torch.stack([self.samples.image(s.image) for s in items]) if items else None
+        if augment and items:
             images = augment_images(images, self.aug_gen, self.cfg.augmentation)
+        scenes = self.synthetic.draw(n_synthetic, self.rng) if n_synthetic else []
+        items = items + [sc.as_object_sample() for sc in scenes]
         obj_ids = [s.obj_id for s in items]
+        K_all = np.stack([s.K for s in items])
+        n_real = len(idx)
+
+        def observe(K_crop: np.ndarray) -> torch.Tensor:
+            w, h = self.cfg.crop_size
+            parts = []
+            if n_real:
+                parts.append(crop_images(images, K_all[:n_real], K_crop[:n_real], w, h))
+            if scenes:
+                parts.append(self.synthetic.observe(scenes, K_crop[n_real:], w, h, augment, self.cfg.augmentation))
+            return torch.cat(parts).to(self.device)
+
         return {
-            "items": items, "images": images, "obj_ids": obj_ids,
-            "K": np.stack([s.K for s in items]),
+            "items": items, "images": images, "obj_ids": obj_ids, "observe": observe, "synthetic": scenes,
+            "K": K_all,
             "T_gt": np.stack([s.T_cam_obj for s in items]),
             "boxes": np.stack([s.box for s in items]),
             "points": np.stack([self.samples.points[o] for o in obj_ids]),
@@ -367,7 +404,7 @@ class PoseTrainer:
                               for b in range(len(T))])
             prev_boxes = boxes
             K_crop = crop_cameras(K, boxes, w, h, cfg.crop_scale)
-            obs = self.observed_crops(batch["images"], K, K_crop)
+            obs = batch["observe"](K_crop)
             timer.lap("other")
             rend = to_chw(render_crops(self.renderers, batch["obj_ids"], K_crop, T, w, h, self.cache), dev)
             timer.lap("render")
@@ -380,8 +417,8 @@ class PoseTrainer:
             timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
 
-    def refiner_loss_for(self, idx: list[int], timer: StepTimer) -> torch.Tensor:
-        batch = self.batch_inputs(idx, self.cfg.augment)
+    def refiner_loss_for(self, idx: list[int], timer: StepTimer, n_synthetic: int = 0) -> torch.Tensor:
+        batch = self.batch_inputs(idx, self.cfg.augment, n_synthetic)
         if self.pool is not None:
             T0 = self.pool[idx, self.rng.integers(self.cfg.perturbation_pool, size=len(idx))]
         else:
@@ -418,7 +455,7 @@ class PoseTrainer:
             labels.append(lab)
         T = np.concatenate(Ts)
         K_crop = crop_cameras(batch["K"], batch["boxes"], w, h, cfg.crop_scale)
-        obs = self.observed_crops(batch["images"], batch["K"], K_crop).repeat_interleave(n, dim=0)
+        obs = batch["observe"](K_crop).repeat_interleave(n, dim=0)
         obj_rep = [o for o in batch["obj_ids"] for _ in range(n)]
         timer.lap("other")
         rend = to_chw(render_crops(self.renderers, obj_rep, np.repeat(K_crop, n, axis=0), T, w, h, self.cache), dev)
@@ -427,19 +464,31 @@ class PoseTrainer:
         timer.lap("network")
         return logits, torch.as_tensor(np.concatenate(labels), device=dev)
 
-    def coarse_loss_for(self, idx: list[int], timer: StepTimer) -> torch.Tensor:
-        logits, labels = self.coarse_logits(self.batch_inputs(idx, self.cfg.augment), timer)
+    def coarse_loss_for(self, idx: list[int], timer: StepTimer, n_synthetic: int = 0) -> torch.Tensor:
+        logits, labels = self.coarse_logits(self.batch_inputs(idx, self.cfg.augment, n_synthetic), timer)
         return coarse_loss(logits, labels)
 
     # one optimisation step --------------------------------------------------------------------
-    def train_step(self, idx: list[int] | None = None) -> dict:
-        """One step on ``idx`` (default: the sampler's next batch). Returns loss and timings."""
+    def batch_split(self) -> tuple[list[int], int]:
+        """(scene sample indices, number of synthetic samples) of the next batch, by ``source``."""
+        cfg = self.cfg
+        if cfg.source == "scenes":
+            return self.next_indices(), 0
+        if cfg.source == "synthetic":
+            return [], cfg.batch_size
+        n_syn = int((self.rng.random(cfg.batch_size) < cfg.synthetic_fraction).sum())
+        return self.next_indices(cfg.batch_size - n_syn), n_syn
+
+    def train_step(self, idx: list[int] | None = None, n_synthetic: int = 0) -> dict:
+        """One step on ``idx`` + ``n_synthetic`` synthetic samples (default: the next batch by
+        ``source``). Returns loss and timings."""
         self.network.train()
-        idx = self.next_indices() if idx is None else idx
+        if idx is None and not n_synthetic:
+            idx, n_synthetic = self.batch_split()
         for g in self.optimizer.param_groups:
             g["lr"] = self.lr_at(self.step)
         timer = StepTimer()
-        loss = (self.refiner_loss_for if self.cfg.stage == "refiner" else self.coarse_loss_for)(idx, timer)
+        loss = (self.refiner_loss_for if self.cfg.stage == "refiner" else self.coarse_loss_for)(idx, timer, n_synthetic)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
