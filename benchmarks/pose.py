@@ -19,7 +19,8 @@ Checkpoints: ``--coarse`` / ``--refiner`` (run folders), or, when not given, sma
 trained here on ``train_pbr`` with the mesh renderer for ``--train-minutes`` each.
 
 Run: ``.venv/bin/python benchmarks/pose.py [--dataset build/default] [--coarse RUN --refiner RUN]
-[--train-minutes 4] [--renderers mesh,nerf] [--nerf-root DIR] [--out benchmarks/out/pose.json]``.
+[--train-minutes 4] [--renderers mesh,nerf] [--nerf-root DIR] [--parts a,b] [--out benchmarks/out/pose.json]``.
+``--parts a`` measures (a) alone (no coarse network needed; (d) for the refiner only).
 Prints a Markdown table and writes the JSON.
 """
 
@@ -187,6 +188,8 @@ def markdown(res: dict) -> str:
         if "skipped" in rr:
             L.append(f"| {r} | skipped: {rr['skipped']} |" + " |" * (len(METRICS) + 5))
             continue
+        if "pipeline" not in rr:
+            continue
         p = rr["pipeline"]
         rows = list(p["per_material"].items()) + [("all", {**p["all"], **p["mean_per_object_s"]})]
         for fam, m in rows:
@@ -215,6 +218,7 @@ def main(argv=None) -> int:
                     help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--parts", default="a,b", help="comma list of a (refiner alone), b (pipeline, with (c)); (d) always")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "pose.json"))
     args = ap.parse_args(argv)
 
@@ -229,21 +233,25 @@ def main(argv=None) -> int:
     families = material_families(index)
     split = args.split or pick_split(index)
 
+    parts = set(args.parts.split(","))
+    if not parts or not parts <= {"a", "b"}:
+        print(f"benchmarks/pose.py: --parts {args.parts!r}: expected a comma list of a, b", file=sys.stderr)
+        return 2
     coarse, refiner = args.coarse, args.refiner
-    if coarse is None:
+    if coarse is None and "b" in parts:
         coarse = str(train_small(args.dataset, "coarse", args.train_minutes, work / "train_coarse", args.device, args.threads))
     if refiner is None:
         refiner = str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))
 
     res = {"dataset": args.dataset, "split": split, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": refiner, "families": {str(k): v for k, v in families.items()},
-           "training": [training_cost(coarse), training_cost(refiner)], "renderers": {}}
+           "parts": sorted(parts), "training": [training_cost(c) for c in (coarse, refiner) if c], "renderers": {}}
     inputs = load_inputs(args.dataset, split)
     info = read_models_info(args.dataset)
     obj_ids = sorted({g.obj_id for r in inputs.images.values() for g in r.gt})
     syms = {o: symmetry_matrices(info[o], 0.01) for o in obj_ids}
     points = {o: read_model_points(args.dataset, o) for o in obj_ids}
-    ck_c = load_pose_checkpoint(coarse, args.device, head="coarse")
+    ck_c = load_pose_checkpoint(coarse, args.device, head="coarse") if coarse else None
     ck_r = load_pose_checkpoint(refiner, args.device, head="refiner")
     for r in args.renderers.split(","):
         t0 = time.perf_counter()
@@ -254,8 +262,9 @@ def main(argv=None) -> int:
             print(f"{r}: skipped ({res['renderers'][r]['skipped']})", file=sys.stderr)
             continue
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
-        rr = {"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed)}
-        rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner, work, families, args.nerf_root, args.device)
+        rr = {"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed)} if "a" in parts else {}
+        if "b" in parts:
+            rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner, work, families, args.nerf_root, args.device)
         rr["wall_s"] = time.perf_counter() - t0
         res["renderers"][r] = rr
         print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)
