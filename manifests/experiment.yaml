@@ -74,7 +74,10 @@ scenes:
     count: 6
     scenes_per_job: 3
 experiment:
-  pretrain: {split: pretrain, renderer: mesh, coarse_steps: 400, refiner_steps: 400}
+  # pretraining sees the pretrain scenes and, for most samples, on-the-fly synthetic crops of the
+  # same opaque objects (mesh renders over the dataset's images; DESIGN §7): a few dozen scene
+  # instances alone do not generalise (nerfpose/pose/README.md)
+  pretrain: {split: pretrain, renderer: mesh, coarse_steps: 400, refiner_steps: 400, source: mixed, synthetic_fraction: 0.8}
   finetune: {split: train_pbr, renderer: nerf, coarse_steps: 150, refiner_steps: 150}
   test_split: test
   nerf: {steps: 1500}

@@ -40,7 +40,8 @@ def tiny_experiment() -> dict:
         "render": {"preset": "draft", "samples": 2, "denoise": False, "device": "cpu"},
         "scenes": [section, {**section, "split": "train_pbr", "objects": [1]},
                    {**section, "split": "test", "objects": [11, 12], "objects_per_scene": [2, 2]}],
-        "experiment": {"pretrain": {"split": "pretrain", "renderer": "mesh", "coarse_steps": 2, "refiner_steps": 2},
+        "experiment": {"pretrain": {"split": "pretrain", "renderer": "mesh", "coarse_steps": 2, "refiner_steps": 2,
+                                    "source": "mixed"},
                        "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1},
                        "nerf": {"steps": 2}, "pose": {"backbone": "narrow", "crop": [32, 24], "batch_size": 2, "iterations": 1},
                        "overlay_images": 2},
@@ -158,7 +159,11 @@ def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp
     res = experiment(write_manifest(tmp_path / "c.yaml", data), tmp_path / "c")
     assert res.returncode == 2 and "experiment.pose.iterations" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
-    assert not any((tmp_path / d).exists() for d in ("a", "b", "c"))
+    data = tiny_experiment()
+    data["experiment"]["pretrain"]["source"] = "real"
+    res = experiment(write_manifest(tmp_path / "d.yaml", data), tmp_path / "d")
+    assert res.returncode == 2 and "experiment.pretrain.source" in res.stderr and "'real'" in res.stderr
+    assert not any((tmp_path / d).exists() for d in ("a", "b", "c", "d"))
 
 
 def test_dry_run_lists_done_steps_and_estimates_the_rest(reference, tmp_path, capsys):

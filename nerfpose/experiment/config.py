@@ -25,10 +25,16 @@ class StageSpec:
     renderer: str  # mesh | nerf
     coarse_steps: int = field(default=200, metadata={"ge": 1})
     refiner_steps: int = field(default=200, metadata={"ge": 1})
+    # what the observed crops are: the split's rendered scenes, or the mesh renderer's on-the-fly
+    # synthetic crops of the split's objects (DESIGN §7), or a mix (`pose train --source`)
+    source: str = "scenes"
+    synthetic_fraction: float = field(default=0.5, metadata={"ge": 0.0, "le": 1.0})
 
     def check(self, path: str) -> None:
         if self.renderer not in ("mesh", "nerf"):
             raise SchemaError(f"{path}.renderer", f"expected 'mesh' or 'nerf', got {self.renderer!r}")
+        if self.source not in ("scenes", "synthetic", "mixed"):
+            raise SchemaError(f"{path}.source", f"expected 'scenes', 'synthetic' or 'mixed', got {self.source!r}")
 
 
 @dataclass(frozen=True)

@@ -120,7 +120,9 @@ def _pose_train(out: Path, dataset: Path, name: str, stage: StageSpec, net: str,
     if resume:
         cmd.append("--resume")
     else:
-        cmd += ["--backbone", p.backbone, "--crop", str(p.crop[0]), str(p.crop[1])]
+        cmd += ["--backbone", p.backbone, "--crop", str(p.crop[0]), str(p.crop[1]), "--source", stage.source]
+        if stage.source == "mixed":
+            cmd += ["--synthetic-fraction", str(stage.synthetic_fraction)]
         if init is not None:
             cmd += ["--init", str(init)]
     _run_child(cmd, out / "logs" / f"{name}.log", name)

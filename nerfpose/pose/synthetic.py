@@ -76,15 +76,19 @@ class SyntheticScene:
         return ObjectSample(-1, -1, -1, -1, self.obj_id, self.K, self.box, self.T_cam_obj, 1.0)
 
 
-def background_paths(index: DatasetIndex, split: str) -> list[str]:
-    """Relative paths of the images backgrounds are cut from: the split's rgb and the captures' images."""
+def background_paths(index: DatasetIndex, split: str, obj_ids=None) -> list[str]:
+    """Relative paths of the images backgrounds are cut from: the split's rgb and the captures'
+    images of ``obj_ids`` (all captures if None) — never another object's capture, so held-out
+    test objects do not leak into training through the backgrounds."""
+    keep = None if obj_ids is None else {f"obj_{int(i):06d}" for i in obj_ids}
     out = []
     for rel in sorted(index.files):
         parts = rel.split("/")
         if not rel.lower().endswith(IMAGE_SUFFIXES):
             continue
         if (parts[0] == split and len(parts) == 4 and parts[2] == "rgb") or \
-                (parts[0] == "captures" and len(parts) == 4 and parts[2] == "images"):
+                (parts[0] == "captures" and len(parts) == 4 and parts[2] == "images"
+                 and (keep is None or parts[1] in keep)):
             out.append(rel)
     return out
 
@@ -114,7 +118,7 @@ class SyntheticSamples:
         self.obj_ids = list(samples.obj_ids)
         index = samples.dataset.index
         self.root = index.root
-        self.backgrounds = background_paths(index, samples.split)
+        self.backgrounds = background_paths(index, samples.split, self.obj_ids)
         if not self.backgrounds:
             raise ValueError(f"{index.index_path}: no {samples.split}/*/rgb or captures/*/images files for backgrounds")
         # the observed object: the mesh, white, no ambient; albedo/ambient/light are applied per sample
