@@ -37,6 +37,17 @@ def build(manifest: Path, out: Path) -> Path:
     return out
 
 
+@pytest.fixture()
+def one_torch_thread():
+    """Torch on one thread for the test: two threads on a busy 2-core machine spin and run slower."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="session")
 def smoke_build(tmp_path_factory) -> Path:
     """manifests/smoke.yaml built once per test session."""

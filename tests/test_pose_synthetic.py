@@ -25,12 +25,7 @@ from nerfpose.pose.training import PoseTrainer, TrainConfig, perturb_poses
 CROP = (32, 24)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
