@@ -27,7 +27,7 @@ from ..farm.hashing import sha256_file
 from ..farm.jobs import Job, spec_hash
 from ..farm.lock import BuildLock
 from ..farm.run import JobResult, is_complete, job_slug, run_dask, run_local
-from .checkpoint import CAPTURE_ID_FILES
+from .capture_id import CAPTURE_ID_FILES
 from .config import default_config
 from .train_job import RESULT
 

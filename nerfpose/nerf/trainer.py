@@ -28,7 +28,8 @@ import numpy as np
 import torch
 
 from ..data.nerf_rays import CaptureViews, NerfRayDataset
-from .checkpoint import capture_fingerprint, load_checkpoint, resolve_device, save_checkpoint
+from .capture_id import capture_fingerprint
+from .checkpoint import load_checkpoint, resolve_device, save_checkpoint
 from .config import NerfConfig
 from .evaluate import EvalResult, evaluate_views
 from .model import NerfModel

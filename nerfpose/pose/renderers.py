@@ -137,7 +137,8 @@ def _mesh_renderer(obj_id: int, path: Path, material: dict | None) -> MeshRender
 def _checked_checkpoint(index: DatasetIndex, obj_id: int, nerf_root: Path) -> dict:
     """The checkpoint payload of an object, after checking it is that object's, trained on
     the capture the index lists."""
-    from ..nerf.checkpoint import CAPTURE_ID_FILES, load_checkpoint
+    from ..nerf.capture_id import CAPTURE_ID_FILES
+    from ..nerf.checkpoint import load_checkpoint
 
     path = nerf_root / f"obj_{obj_id:06d}" / "checkpoint.pt"
     if not path.is_file():
