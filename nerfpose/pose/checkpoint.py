@@ -18,6 +18,7 @@ from typing import Any
 
 import torch
 
+from ..nerf.checkpoint import resolve_device  # noqa: F401 (one device rule for both stages)
 from .errors import PoseInputError
 
 FORMAT = "nerfpose.pose"
@@ -25,15 +26,6 @@ VERSION = 1
 CHECKPOINT_NAME = "checkpoint.pt"
 CONFIG_NAME = "config.json"
 HEADS = ("coarse", "refiner")
-
-
-def resolve_device(device: str | torch.device = "auto") -> torch.device:
-    """``"auto"``: CUDA when available, else CPU; otherwise the named device."""
-    if isinstance(device, torch.device):
-        return device
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 def checkpoint_file(path: str | Path) -> Path:
