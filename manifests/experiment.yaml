@@ -71,7 +71,7 @@ scenes:
   - <<: *pretrain
     split: test
     objects: [11, 12, 13, 14, 15]
-    count: 6
+    count: 12                 # 48 test images: ~50 targets, enough for a bootstrap interval
     scenes_per_job: 3
 experiment:
   # pretraining sees the pretrain scenes and, for most samples, on-the-fly synthetic crops of the
