@@ -4,7 +4,7 @@
 # Three scene splits, seeds keyed by the split name (so disjoint):
 #   pretrain  - opaque (diffuse) objects; pretraining with mesh renders stands in for MegaPose's
 #               generic training set;
-#   train_pbr - glass and metal objects: the fine-tuning set (the paper's 6000 images, here 48);
+#   train_pbr - glass and metal objects: the fine-tuning set (the paper's 6000 images, here 96);
 #   test      - other glass and metal objects, none of them in train_pbr (novel objects).
 # NeRF captures for every glass/metal object (fine-tuning renders the train_pbr ones, testing
 # the novel ones); the diffuse objects need none (capture: false).
@@ -51,7 +51,7 @@ scenes:
   - &pretrain
     split: pretrain
     objects: [21, 22, 23, 24, 25]
-    count: 12
+    count: 24                 # 96 images
     scenes_per_job: 4
     objects_per_scene: [2, 3]
     size_groups: auto         # the 16 mm nut never shares a camera with a 20 cm bottle
@@ -77,10 +77,12 @@ experiment:
   # pretraining sees the pretrain scenes and, for most samples, on-the-fly synthetic crops of the
   # same opaque objects (mesh renders over the dataset's images; DESIGN §7): a few dozen scene
   # instances alone do not generalise (nerfpose/pose/README.md)
-  pretrain: {split: pretrain, renderer: mesh, coarse_steps: 400, refiner_steps: 400, source: mixed, synthetic_fraction: 0.8}
-  finetune: {split: train_pbr, renderer: nerf, coarse_steps: 150, refiner_steps: 150}
+  pretrain: {split: pretrain, renderer: mesh, coarse_steps: 1500, refiner_steps: 2000, source: mixed, synthetic_fraction: 0.8}
+  finetune: {split: train_pbr, renderer: nerf, coarse_steps: 250, refiner_steps: 500}
   test_split: test
   nerf: {steps: 1500}
-  pose: {backbone: resnet18, crop: [64, 48], batch_size: 8, seed: 0, iterations: 3}
+  # the narrow ResNet-18 (half widths) and one torch thread for a 2-core CPU (the paper's
+  # resnet34 at 320 x 240: experiment_paper.yaml)
+  pose: {backbone: narrow, crop: [64, 48], batch_size: 16, lr: 3.0e-4, seed: 0, iterations: 3, threads: 1}
   materials: [glass, metal]
   overlay_images: 4

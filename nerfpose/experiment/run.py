@@ -117,10 +117,13 @@ def _pose_train(out: Path, dataset: Path, name: str, stage: StageSpec, net: str,
     cmd = [sys.executable, "-m", "nerfpose.cli", "pose", "train", "--dataset", str(dataset), "--split", stage.split,
            "--stage", net, "--renderer", stage.renderer, "--out", str(run_dir), "--steps", str(steps),
            "--batch-size", str(p.batch_size), "--seed", str(p.seed), "--device", p.device, "--quiet"]
+    if p.threads:
+        cmd += ["--threads", str(p.threads)]
     if resume:
         cmd.append("--resume")
     else:
-        cmd += ["--backbone", p.backbone, "--crop", str(p.crop[0]), str(p.crop[1]), "--source", stage.source]
+        cmd += ["--backbone", p.backbone, "--crop", str(p.crop[0]), str(p.crop[1]), "--source", stage.source,
+                "--lr", str(p.lr)]
         if stage.source == "mixed":
             cmd += ["--synthetic-fraction", str(stage.synthetic_fraction)]
         if init is not None:
@@ -138,6 +141,8 @@ def _estimate(out: Path, dataset: Path, cfg_name: str, renderer: str, coarse: st
     cmd = [sys.executable, "-m", "nerfpose.cli", "pose", "estimate", "--dataset", str(dataset), "--split", exp.test_split,
            "--renderer", renderer, "--coarse", coarse, "--refiner", refiner, "--iterations", str(exp.pose.iterations),
            "--out", str(csv), "--device", exp.pose.device, "--quiet"]
+    if exp.pose.threads:
+        cmd += ["--threads", str(exp.pose.threads)]
     if exp.overlay_images:
         cmd += ["--viz", str(viz)]
     _run_child(cmd, out / "logs" / f"estimate_{slug}.log", f"estimate_{slug}")
