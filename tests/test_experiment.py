@@ -88,6 +88,23 @@ def test_every_artefact_exists_and_every_cell_is_computed_from_the_results(refer
             assert lo <= cell["AR_BOP"] + 1e-9 and cell["AR_BOP"] <= hi + 1e-9
             row = next(ln for ln in md.splitlines() if ln.startswith(f"| {mat} | {cfg} | "))
             assert row.split(" | ")[2] == f"{100 * cell['AR_BOP']:.1f}"
+    # the paired differences are differences of the table's AR_BOP cells, their intervals hold them
+    assert set(report["comparisons"]) == {"Ours - MegaPose", "Ours(f) - Ours", "Ours(f) - MegaPose"}
+    for name, per in report["comparisons"].items():
+        other, base = name.split(" - ")
+        for mat in ("glass", "metal", "all"):
+            d = per[mat]
+            want = report["tables"][other][mat]["AR_BOP"] - report["tables"][base][mat]["AR_BOP"]
+            assert abs(d["difference"] - want) < 1e-12
+            assert d["ci95"][0] - 1e-9 <= d["difference"] <= d["ci95"][1] + 1e-9
+            assert 0.0 <= d["p_better"] + d["p_worse"] <= 1.0
+            assert f"| {name} | {mat} | {100 * want:+.1f} |" in md
+    # a configuration against itself: exactly no difference, in every resample
+    from nerfpose.experiment.report import paired_bootstrap_difference
+
+    same = out / "results" / f"{SLUGS[1]}.csv"
+    d = paired_bootstrap_difference(str(same), str(same), out / "dataset", "test", str(out / "eval" / "targets_all.json"), n=50)
+    assert d["difference"] == 0.0 and d["ci95"] == [0.0, 0.0] and d["p_better"] == d["p_worse"] == 0.0
     # materials split the targets: glass + metal = all
     targets = {m: json.loads((out / "eval" / f"targets_{m}.json").read_text()) for m in ("glass", "metal", "all")}
     assert {t["obj_id"] for t in targets["glass"]} == {11} and {t["obj_id"] for t in targets["metal"]} == {12}

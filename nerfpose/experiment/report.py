@@ -5,7 +5,9 @@ configuration's results CSV on the test split restricted to that material's targ
 targets file per material, written from the split's ground truth: every instance with
 ``visib_fract`` >= 0.1), so each table cell is the BOP toolkit's pooled recall over exactly those
 targets. AR_BOP also gets a 95 % bootstrap interval over targets (image-object groups resampled
-with replacement) so a reader can judge the noise of a small test set.
+with replacement) so a reader can judge the noise of a small test set, and each of the paper's
+comparisons (NeRF vs mesh, fine-tuned vs not) a paired bootstrap interval of the difference: both
+configurations scored on the same resampled targets.
 """
 
 from __future__ import annotations
@@ -46,34 +48,91 @@ def material_targets(dataset: Path, split: str, shaders: dict[int, str], materia
     return out
 
 
+class _ScoredGroups:
+    """One results CSV's image-object target groups on a targets file, with their errors, and
+    AR_BOP of any resample of them (the BOP toolkit's pooled recall, as ``nerfpose eval``)."""
+
+    def __init__(self, results_csv: str, dataset: Path, split: str, targets_path: str):
+        from ..eval import recall as RC
+        from ..eval.evaluate import EvalConfig, build_groups, build_object_model
+        from ..eval.report import load_ground_truth
+        from ..eval.results import read_results
+        from ..formats import bop_read
+
+        self._rc = RC
+        cfg = EvalConfig(visib_gt_min=VISIB_GT_MIN)
+        images = load_ground_truth(str(dataset), split, targets_path)
+        infos = bop_read.read_models_info(str(dataset))
+        obj_ids = sorted({g.obj_id for img in images for g in img.instances})
+        self.models = {o: build_object_model(o, bop_read.read_model_points(str(dataset), o), infos[o]) for o in obj_ids}
+        groups, _ = build_groups(read_results(results_csv), images, self.models, cfg)
+        # keyed by (scene, image, object): two configurations' groups pair up by key
+        self.groups = {(g.scene_id, g.im_id, g.obj_id): g for g in groups if g.n_targets > 0}
+        self.width = bop_read.read_camera(str(dataset)).width
+
+    def ar_bop(self, keys) -> float:
+        RC, models = self._rc, self.models
+        pick = [self.groups[k] for k in keys]
+        mssd = lambda o: RC.MSSD_FRACTIONS * models[o].diameter  # noqa: E731
+        mspd = lambda o: RC.mspd_thresholds_px(self.width)  # noqa: E731
+        return 0.5 * (RC.recall_curve(pick, "MSSD", mssd).average + RC.recall_curve(pick, "MSPD", mspd).average)
+
+
 def bootstrap_ar_bop(results_csv: str, dataset: Path, split: str, targets_path: str, n: int = BOOTSTRAP_SAMPLES,
                      seed: int = 0) -> tuple[float, float] | None:
     """95 % percentile interval of AR_BOP over image-object groups resampled with replacement."""
-    from ..eval import recall as RC
-    from ..eval.evaluate import EvalConfig, build_groups, build_object_model
-    from ..eval.report import load_ground_truth
-    from ..eval.results import read_results
-    from ..formats import bop_read
-
-    cfg = EvalConfig(visib_gt_min=VISIB_GT_MIN)
-    images = load_ground_truth(str(dataset), split, targets_path)
-    infos = bop_read.read_models_info(str(dataset))
-    obj_ids = sorted({g.obj_id for img in images for g in img.instances})
-    models = {o: build_object_model(o, bop_read.read_model_points(str(dataset), o), infos[o]) for o in obj_ids}
-    groups, _ = build_groups(read_results(results_csv), images, models, cfg)
-    groups = [g for g in groups if g.n_targets > 0]
-    if not groups:
+    scored = _ScoredGroups(results_csv, dataset, split, targets_path)
+    keys = sorted(scored.groups)
+    if not keys:
         return None
-    width = bop_read.read_camera(str(dataset)).width
-    mssd = lambda o: RC.MSSD_FRACTIONS * models[o].diameter  # noqa: E731
-    mspd = lambda o: RC.mspd_thresholds_px(width)  # noqa: E731
     rng = np.random.default_rng(seed)
-    values = []
-    for _ in range(n):
-        pick = [groups[i] for i in rng.integers(0, len(groups), len(groups))]
-        values.append(0.5 * (RC.recall_curve(pick, "MSSD", mssd).average + RC.recall_curve(pick, "MSPD", mspd).average))
+    values = [scored.ar_bop([keys[i] for i in rng.integers(0, len(keys), len(keys))]) for _ in range(n)]
     lo, hi = np.percentile(values, [2.5, 97.5])
     return float(lo), float(hi)
+
+
+def paired_bootstrap_difference(csv_a: str, csv_b: str, dataset: Path, split: str, targets_path: str,
+                                n: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> dict | None:
+    """AR_BOP(b) - AR_BOP(a) on the same targets, with a 95 % interval from resampling the
+    image-object groups *once for both* (a paired bootstrap: the two methods face the same
+    resampled test set, so target difficulty cancels and the interval is narrower than the
+    two single intervals suggest). Also the fraction of resamples where b is better."""
+    a = _ScoredGroups(csv_a, dataset, split, targets_path)
+    b = _ScoredGroups(csv_b, dataset, split, targets_path)
+    keys = sorted(a.groups)
+    if not keys or sorted(b.groups) != keys:
+        return None
+    rng = np.random.default_rng(seed)
+    diffs = []
+    for _ in range(n):
+        pick = [keys[i] for i in rng.integers(0, len(keys), len(keys))]
+        diffs.append(b.ar_bop(pick) - a.ar_bop(pick))
+    lo, hi = np.percentile(diffs, [2.5, 97.5])
+    return {"difference": b.ar_bop(keys) - a.ar_bop(keys), "ci95": [float(lo), float(hi)],
+            "p_better": float(np.mean(np.asarray(diffs) > 0)), "p_worse": float(np.mean(np.asarray(diffs) < 0)),
+            "groups": len(keys)}
+
+
+#: The comparisons the paper's claims rest on: (name, baseline, challenger).
+COMPARISONS = (("Ours - MegaPose", "MegaPose", "Ours"), ("Ours(f) - Ours", "Ours", "Ours(f)"),
+               ("Ours(f) - MegaPose", "MegaPose", "Ours(f)"))
+
+
+def compare_configurations(dataset: Path, exp: ExperimentSpec, results: dict[str, str], eval_dir: Path) -> dict:
+    """``{comparison: {material: paired_bootstrap_difference}}`` for the configurations present."""
+    out: dict[str, dict] = {}
+    for name, base, other in COMPARISONS:
+        if base not in results or other not in results:
+            continue
+        out[name] = {}
+        for mat in (*exp.materials, "all"):
+            path = eval_dir / f"targets_{mat}.json"
+            if not path.is_file() or not json.loads(path.read_text()):
+                continue
+            d = paired_bootstrap_difference(results[base], results[other], dataset, exp.test_split, str(path))
+            if d is not None:
+                out[name][mat] = d
+    return out
 
 
 def evaluate_configurations(dataset: Path, exp: ExperimentSpec, results: dict[str, str], shaders: dict[int, str],
@@ -104,7 +163,8 @@ def _pct(v) -> str:
     return f"{100.0 * v:.1f}"
 
 
-def markdown(exp: ExperimentSpec, tables: dict, nerf: dict, seconds: dict, test_objects: dict[int, str]) -> str:
+def markdown(exp: ExperimentSpec, tables: dict, nerf: dict, seconds: dict, test_objects: dict[int, str],
+             comparisons: dict | None = None) -> str:
     mats = [m for m in (*exp.materials, "all") if any(m in t for t in tables.values())]
     cfgs = [c for c, _, _ in CONFIGURATIONS if c in tables]
     lines = ["# Experiment: mesh vs NeRF vs fine-tuned NeRF on novel glass and metal objects", "",
@@ -121,6 +181,17 @@ def markdown(exp: ExperimentSpec, tables: dict, nerf: dict, seconds: dict, test_
             ci = r.get("AR_BOP_ci95")
             ci_s = f"{_pct(ci[0])}–{_pct(ci[1])}" if ci else "–"
             lines.append(f"| {m} | {c} | " + " | ".join(_pct(r[k]) for k in POSE_KEYS) + f" | {ci_s} | {r['n_targets']} |")
+    if comparisons:
+        lines += ["", "## Differences (AR_BOP, percentage points, paired bootstrap)", "",
+                  "Both configurations scored on the same resampled image-object targets "
+                  f"({BOOTSTRAP_SAMPLES} resamples); P(better) is the share of resamples where the first is ahead.", "",
+                  "| Comparison | Material | Difference | 95 % CI | P(better) | Target groups |", "|---|---|---|---|---|---|"]
+        for name, per in comparisons.items():
+            for m in mats:
+                d = per.get(m)
+                if d is not None:
+                    lines.append(f"| {name} | {m} | {100 * d['difference']:+.1f} | {100 * d['ci95'][0]:+.1f} to "
+                                 f"{100 * d['ci95'][1]:+.1f} | {d['p_better']:.2f} | {d['groups']} |")
     lines += ["", "## 3D IoU and rotation/translation (recall)", "",
               "| Material | Method | " + " | ".join(_HEAD[k] for k in BOX_RT_KEYS) + " |",
               "|" + "---|" * (len(BOX_RT_KEYS) + 2)]
@@ -202,13 +273,13 @@ def overlay_sheet(path: Path, viz: dict[str, str | None], n_images: int) -> bool
 
 
 def write_report(out: Path, exp: ExperimentSpec, tables: dict, results: dict, viz: dict, nerf: dict,
-                 seconds: dict, shaders: dict[int, str]) -> dict:
+                 seconds: dict, shaders: dict[int, str], comparisons: dict | None = None) -> dict:
     test_objects = {int(o): shaders[int(o)] for t in tables.values() for r in t.values() for o in r.get("per_object", {})}
     report = {"format": "nerfpose.experiment", "version": 1, "test_split": exp.test_split,
               "configurations": [{"name": c, "renderer": r, "networks": t, "results": results.get(c)} for c, r, t in CONFIGURATIONS],
               "materials": list(exp.materials), "test_objects": {str(k): v for k, v in sorted(test_objects.items())},
-              "tables": tables, "nerf": nerf, "seconds": {k: round(v, 3) for k, v in seconds.items()}}
-    md = markdown(exp, tables, nerf, seconds, test_objects)
+              "tables": tables, "comparisons": comparisons or {}, "nerf": nerf, "seconds": {k: round(v, 3) for k, v in seconds.items()}}
+    md = markdown(exp, tables, nerf, seconds, test_objects, comparisons)
     (out / "experiment.md").write_text(md)
     tmp = out / "experiment.json.tmp"
     tmp.write_text(json.dumps(report, indent=1) + "\n")

@@ -277,7 +277,7 @@ def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int 
                    quiet: bool = False, until: str | None = None) -> dict:
     """Run (or resume) every step; returns experiment.json's content (empty when stopped by ``until``)."""
     from ..farm.lock import BuildLock
-    from .report import evaluate_configurations, write_report
+    from .report import compare_configurations, evaluate_configurations, write_report
 
     manifest_path = Path(manifest_path).resolve()
     manifest, exp = load_experiment(manifest_path)
@@ -298,6 +298,7 @@ def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int 
         # The tables are recomputed from the results CSVs every time (seconds): they are never
         # stale, and a changed evaluation reads the same estimates.
         tables = evaluate_configurations(out / "dataset", exp, results, shaders, out / "eval")
-        report = write_report(out, exp, tables, results, viz, done["nerf"], steps.seconds, shaders)
+        comparisons = compare_configurations(out / "dataset", exp, results, out / "eval")
+        report = write_report(out, exp, tables, results, viz, done["nerf"], steps.seconds, shaders, comparisons)
     say(f"experiment: {out / 'experiment.md'}")
     return report
