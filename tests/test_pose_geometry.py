@@ -344,3 +344,25 @@ def test_symmetry_search_in_chunks_equals_the_full_minimum():
     for chunk in (1, 7 * B * 100 * 3, 1 << 23):
         got = symmetric_point_distance(R_pred, t_pred, T_gt, points, S, chunk_elements=chunk)
         assert torch.allclose(got, brute, rtol=0, atol=1e-15)
+
+
+def test_refiner_loss_scale_divides_each_sample_by_its_own_scale():
+    from nerfpose.pose.losses import disentangled_point_matching
+
+    rng = np.random.default_rng(3)
+    B = 3
+    T_gt = np.tile(np.eye(4), (B, 1, 1))
+    T_gt[:, :3, 3] = [[0.0, 0.0, 0.4], [0.05, -0.02, 0.3], [-0.03, 0.01, 0.5]]
+    T_in = torch.as_tensor(T_gt.copy())
+    T_in[:, :3, 3] += torch.as_tensor(rng.normal(0, 0.01, (B, 3)))
+    T_gt = torch.as_tensor(T_gt)
+    K = torch.as_tensor(np.tile([[80.0, 0, 32], [0, 80.0, 24], [0, 0, 1]], (B, 1, 1)))
+    out = torch.as_tensor(rng.normal(0, 0.05, (B, 9)))
+    pts = torch.as_tensor(rng.normal(0, 0.02, (B, 50, 3)))
+    scale = torch.tensor([0.016, 0.06, 0.2], dtype=torch.float64)
+    parts = disentangled_point_matching(T_in, K, out, T_gt, pts, None)
+    per = parts["rotation"] + parts["xy"] + parts["depth"]
+    assert refiner_loss(T_in, K, out, T_gt, pts, None).item() == pytest.approx(per.mean().item(), rel=1e-12)
+    assert refiner_loss(T_in, K, out, T_gt, pts, None, scale).item() == pytest.approx((per / scale).mean().item(), rel=1e-12)
+    with pytest.raises(ValueError, match="scale"):
+        refiner_loss(T_in, K, out, T_gt, pts, None, torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64))

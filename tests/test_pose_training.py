@@ -171,3 +171,14 @@ def test_bad_input_exits_2_naming_it(data, tmp_path, capsys, case):
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
     if case != "existing_run":
         assert not out.exists()
+
+
+def test_loss_scale_default_and_old_configs_resume_in_metres():
+    from nerfpose.pose.errors import PoseInputError
+
+    assert TrainConfig().loss_scale == "diameter"
+    old = TrainConfig().to_dict()
+    del old["loss_scale"]  # a checkpoint written before the option existed
+    assert TrainConfig.from_dict(old).loss_scale == "metres"
+    with pytest.raises(PoseInputError, match="loss_scale"):
+        TrainConfig(loss_scale="inches").validate()

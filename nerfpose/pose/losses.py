@@ -121,10 +121,21 @@ def disentangled_point_matching(T_in: torch.Tensor, K_crop, out: torch.Tensor, T
 
 
 def refiner_loss(T_in: torch.Tensor, K_crop, out: torch.Tensor, T_gt: torch.Tensor,
-                 points: torch.Tensor, syms) -> torch.Tensor:
-    """Scalar: batch mean of the three disentangled parts' sum (metres)."""
+                 points: torch.Tensor, syms, scale: torch.Tensor | None = None) -> torch.Tensor:
+    """Scalar: batch mean of the three disentangled parts' sum, in metres, or with ``scale``
+    (B,) (e.g. each sample's object diameter, metres) in units of it.
+
+    Why a scale: in metres a 20 deg error of a 16 mm nut costs ~3 mm of point distance and the
+    same error of a 20 cm glass ~35 mm, so a batch mixing them hardly trains the nut's rotation.
+    """
     parts = disentangled_point_matching(T_in, K_crop, out, T_gt, points, syms)
-    return (parts["rotation"] + parts["xy"] + parts["depth"]).mean()
+    total = parts["rotation"] + parts["xy"] + parts["depth"]
+    if scale is not None:
+        scale = torch.as_tensor(scale, dtype=total.dtype, device=total.device)
+        if scale.shape != total.shape or not bool(torch.all(scale > 0)):
+            raise ValueError(f"scale: expected {tuple(total.shape)} positive values, got {tuple(scale.shape)}")
+        total = total / scale
+    return total.mean()
 
 
 def coarse_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:

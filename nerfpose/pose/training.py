@@ -61,6 +61,7 @@ from .update import apply_refiner_update
 STAGES = ("coarse", "refiner")
 SOURCES = ("scenes", "synthetic", "mixed")
 RENDERERS = ("mesh", "nerf")
+LOSS_SCALES = ("diameter", "metres")
 
 
 @dataclass
@@ -93,6 +94,8 @@ class TrainConfig:
     depth_noise: float = 0.05                   # std of log(z ratio)
     perturbation_pool: int = 0                  # 0: a fresh perturbation every time (MegaPose); N > 0: N fixed
                                                 # perturbations per sample drawn once (a finite set to overfit)
+    loss_scale: str = "diameter"                # diameter: point distances in units of each object's diameter
+                                                # (a 16 mm nut weighs as much as a 20 cm glass); metres: MegaPose's
     # coarse
     n_hypotheses: int = 5
     positive_rot_noise_deg: float = 10.0
@@ -131,6 +134,8 @@ class TrainConfig:
             raise PoseInputError(f"--synthetic-fraction {self.synthetic_fraction}: expected a probability in [0, 1]")
         if self.source != "scenes" and self.perturbation_pool > 0:
             raise PoseInputError("perturbation_pool: only with --source scenes (synthetic samples never repeat)")
+        if self.loss_scale not in LOSS_SCALES:
+            raise PoseInputError(f"loss_scale {self.loss_scale!r}: expected one of {LOSS_SCALES}")
         if self.n_hypotheses < 2:
             raise PoseInputError(f"n_hypotheses {self.n_hypotheses}: expected >= 2 (one positive, negatives)")
 
@@ -142,6 +147,8 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)
+        # runs saved before loss_scale existed were trained in metres: resume them as they were
+        d.setdefault("loss_scale", "metres")
         aug = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in (d.pop("augmentation", None) or {}).items()})
         names = {f.name for f in dataclasses.fields(cls)}
         kw = {k: v for k, v in d.items() if k in names}
@@ -396,6 +403,9 @@ class PoseTrainer:
         pts = torch.as_tensor(pts_np, dtype=torch.float64, device=dev)
         T_gt = torch.as_tensor(batch["T_gt"], dtype=torch.float64, device=dev)
         syms = torch.as_tensor(batch["syms"], dtype=torch.float64, device=dev)
+        scale = None
+        if cfg.loss_scale == "diameter":
+            scale = torch.tensor([self.samples.diameters[o] for o in batch["obj_ids"]], dtype=torch.float64, device=dev)
         T = T_start.copy()
         prev_boxes = batch["boxes"]
         losses = []
@@ -412,7 +422,7 @@ class PoseTrainer:
             T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
             K_crop_t = torch.as_tensor(K_crop, dtype=torch.float64, device=dev)
             if with_loss:
-                losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms))
+                losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms, scale))
             T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
             timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
