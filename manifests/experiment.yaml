@@ -77,8 +77,8 @@ experiment:
   # pretraining sees the pretrain scenes and, for most samples, on-the-fly synthetic crops of the
   # same opaque objects (mesh renders over the dataset's images; DESIGN §7): a few dozen scene
   # instances alone do not generalise (nerfpose/pose/README.md)
-  pretrain: {split: pretrain, renderer: mesh, coarse_steps: 1500, refiner_steps: 2000, source: mixed, synthetic_fraction: 0.8}
-  finetune: {split: train_pbr, renderer: nerf, coarse_steps: 250, refiner_steps: 500}
+  pretrain: {split: pretrain, renderer: mesh, coarse_steps: 800, refiner_steps: 1200, source: mixed, synthetic_fraction: 0.8}
+  finetune: {split: train_pbr, renderer: nerf, coarse_steps: 150, refiner_steps: 300}
   test_split: test
   nerf: {steps: 1500}
   # the narrow ResNet-18 (half widths) and one torch thread for a 2-core CPU (the paper's
