@@ -97,8 +97,11 @@ def paired_bootstrap_difference(csv_a: str, csv_b: str, dataset: Path, split: st
     image-object groups *once for both* (a paired bootstrap: the two methods face the same
     resampled test set, so target difficulty cancels and the interval is narrower than the
     two single intervals suggest). Also the fraction of resamples where b is better."""
-    a = _ScoredGroups(csv_a, dataset, split, targets_path)
-    b = _ScoredGroups(csv_b, dataset, split, targets_path)
+    return _paired_difference(_ScoredGroups(csv_a, dataset, split, targets_path),
+                              _ScoredGroups(csv_b, dataset, split, targets_path), n, seed)
+
+
+def _paired_difference(a: _ScoredGroups, b: _ScoredGroups, n: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> dict | None:
     keys = sorted(a.groups)
     if not keys or sorted(b.groups) != keys:
         return None
@@ -121,6 +124,13 @@ COMPARISONS = (("Ours - MegaPose", "MegaPose", "Ours"), ("Ours(f) - Ours", "Ours
 def compare_configurations(dataset: Path, exp: ExperimentSpec, results: dict[str, str], eval_dir: Path) -> dict:
     """``{comparison: {material: paired_bootstrap_difference}}`` for the configurations present."""
     out: dict[str, dict] = {}
+    scored: dict[tuple[str, str], _ScoredGroups] = {}  # each (CSV, targets) scored once, used by every comparison
+
+    def groups_of(cfg: str, path: Path) -> _ScoredGroups:
+        if (cfg, str(path)) not in scored:
+            scored[(cfg, str(path))] = _ScoredGroups(results[cfg], dataset, exp.test_split, str(path))
+        return scored[(cfg, str(path))]
+
     for name, base, other in COMPARISONS:
         if base not in results or other not in results:
             continue
@@ -129,7 +139,7 @@ def compare_configurations(dataset: Path, exp: ExperimentSpec, results: dict[str
             path = eval_dir / f"targets_{mat}.json"
             if not path.is_file() or not json.loads(path.read_text()):
                 continue
-            d = paired_bootstrap_difference(results[base], results[other], dataset, exp.test_split, str(path))
+            d = _paired_difference(groups_of(base, path), groups_of(other, path))
             if d is not None:
                 out[name][mat] = d
     return out
