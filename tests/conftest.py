@@ -54,6 +54,17 @@ def smoke_build(tmp_path_factory) -> Path:
     return build(SMOKE, tmp_path_factory.mktemp("smoke") / "out")
 
 
+@pytest.fixture(scope="module")
+def smoke_pose_data(smoke_build):
+    """(smoke build, its PoseObjectSamples, mesh renderers): what the pose training tests train on
+    (module scope: each test module gets its own, so none sees another's sample state)."""
+    from nerfpose.pose.renderers import load_renderers
+    from nerfpose.pose.samples import PoseObjectSamples
+
+    samples = PoseObjectSamples(smoke_build)
+    return smoke_build, samples, load_renderers(smoke_build, "mesh", obj_ids=samples.obj_ids)
+
+
 def load_model_m(path: Path) -> trimesh.Trimesh:
     """A BOP model PLY (mm) as a trimesh in metres, read independently of the job code."""
     mesh = trimesh.load(path, process=False, force="mesh")

@@ -17,8 +17,6 @@ import torch
 from PIL import Image
 
 from nerfpose.pose.crops import crop_cameras, crop_images, project_boxes
-from nerfpose.pose.renderers import load_renderers
-from nerfpose.pose.samples import PoseObjectSamples
 from nerfpose.pose.synthetic import SyntheticConfig, SyntheticSamples
 from nerfpose.pose.training import PoseTrainer, TrainConfig, perturb_poses
 
@@ -29,10 +27,9 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
-def data(smoke_build):
-    samples = PoseObjectSamples(smoke_build)
-    renderers = load_renderers(smoke_build, "mesh", obj_ids=samples.obj_ids)
-    return smoke_build, samples, renderers, SyntheticSamples(samples)
+def data(smoke_pose_data):
+    root, samples, renderers = smoke_pose_data
+    return root, samples, renderers, SyntheticSamples(samples)
 
 
 def _crop_cams(syn, scenes, rng, w, h):

@@ -21,7 +21,6 @@ import torch
 
 from nerfpose.cli import main
 from nerfpose.pose.checkpoint import load_pose_checkpoint, read_pose_payload
-from nerfpose.pose.renderers import load_renderers
 from nerfpose.pose.samples import PoseObjectSamples
 from nerfpose.pose.training import PoseTrainer, TrainConfig, refiner_point_error
 
@@ -32,10 +31,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
-def data(smoke_build):
-    samples = PoseObjectSamples(smoke_build)
-    renderers = load_renderers(smoke_build, "mesh", obj_ids=samples.obj_ids)
-    return smoke_build, samples, renderers
+def data(smoke_pose_data):
+    return smoke_pose_data
 
 
 def _config(root, **kw) -> TrainConfig:
