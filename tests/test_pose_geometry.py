@@ -366,3 +366,9 @@ def test_refiner_loss_scale_divides_each_sample_by_its_own_scale():
     assert refiner_loss(T_in, K, out, T_gt, pts, None, scale).item() == pytest.approx((per / scale).mean().item(), rel=1e-12)
     with pytest.raises(ValueError, match="scale"):
         refiner_loss(T_in, K, out, T_gt, pts, None, torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64))
+    # the rotation weight multiplies the rotation part alone
+    weighted = (4.0 * parts["rotation"] + parts["xy"] + parts["depth"]) / scale
+    assert refiner_loss(T_in, K, out, T_gt, pts, None, scale, rotation_weight=4.0).item() == pytest.approx(
+        weighted.mean().item(), rel=1e-12)
+    with pytest.raises(ValueError, match="rotation_weight"):
+        refiner_loss(T_in, K, out, T_gt, pts, None, scale, rotation_weight=0.0)

@@ -179,3 +179,5 @@ def test_loss_scale_default_and_old_configs_resume_in_metres():
     assert TrainConfig.from_dict(old).loss_scale == "metres"
     with pytest.raises(PoseInputError, match="loss_scale"):
         TrainConfig(loss_scale="inches").validate()
+    with pytest.raises(PoseInputError, match="rotation-weight"):
+        TrainConfig(rotation_weight=-1.0).validate()

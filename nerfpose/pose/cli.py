@@ -7,7 +7,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py and 
                         [--init CKPT | --resume] [--steps N | --minutes M] [--backbone B]
                         [--crop W H] [--batch-size B] [--lr LR] [--seed S] [--device D]
                         [--threads T] [--nerf-root DIR] [--scenes ID ...] [--checkpoint-every N] [--quiet]
-                        [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|metres]
+                        [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|metres] [--rotation-weight W]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
 unknown renderer, an existing run without --resume) is one line naming it and exit code 2, before
@@ -70,6 +70,8 @@ def add_train_parser(verbs) -> None:
                    help="with --source mixed: probability that a sample is synthetic (default 0.5)")
     p.add_argument("--loss-scale", default=None, choices=("diameter", "metres"),
                    help="refiner point distances in units of each object's diameter (default) or in metres (MegaPose)")
+    p.add_argument("--rotation-weight", type=float, default=None,
+                   help="refiner: weight of the loss's rotation part, xy and depth weigh 1 (default 1)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -91,6 +93,7 @@ def train_config_from_args(args):
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
+                 "rotation_weight": args.rotation_weight,
                  "crop_size": tuple(args.crop) if args.crop else None}
     for k, v in overrides.items():
         if v is not None:

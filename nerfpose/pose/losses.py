@@ -121,15 +121,21 @@ def disentangled_point_matching(T_in: torch.Tensor, K_crop, out: torch.Tensor, T
 
 
 def refiner_loss(T_in: torch.Tensor, K_crop, out: torch.Tensor, T_gt: torch.Tensor,
-                 points: torch.Tensor, syms, scale: torch.Tensor | None = None) -> torch.Tensor:
-    """Scalar: batch mean of the three disentangled parts' sum, in metres, or with ``scale``
-    (B,) (e.g. each sample's object diameter, metres) in units of it.
+                 points: torch.Tensor, syms, scale: torch.Tensor | None = None,
+                 rotation_weight: float = 1.0) -> torch.Tensor:
+    """Scalar: batch mean of the three disentangled parts' sum (the rotation part times
+    ``rotation_weight``), in metres, or with ``scale`` (B,) (e.g. each sample's object
+    diameter, metres) in units of it.
 
     Why a scale: in metres a 20 deg error of a 16 mm nut costs ~3 mm of point distance and the
     same error of a 20 cm glass ~35 mm, so a batch mixing them hardly trains the nut's rotation.
+    Why a rotation weight: in diameters the 1 cm / 5 % translation noise of a 16 mm nut costs
+    ~10x its 15 deg rotation noise, so its loss (and the shared features) are mostly translation.
     """
+    if not rotation_weight > 0:
+        raise ValueError(f"rotation_weight: expected > 0, got {rotation_weight!r}")
     parts = disentangled_point_matching(T_in, K_crop, out, T_gt, points, syms)
-    total = parts["rotation"] + parts["xy"] + parts["depth"]
+    total = rotation_weight * parts["rotation"] + parts["xy"] + parts["depth"]
     if scale is not None:
         scale = torch.as_tensor(scale, dtype=total.dtype, device=total.device)
         if scale.shape != total.shape or not bool(torch.all(scale > 0)):

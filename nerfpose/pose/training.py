@@ -96,6 +96,7 @@ class TrainConfig:
                                                 # perturbations per sample drawn once (a finite set to overfit)
     loss_scale: str = "diameter"                # diameter: point distances in units of each object's diameter
                                                 # (a 16 mm nut weighs as much as a 20 cm glass); metres: MegaPose's
+    rotation_weight: float = 1.0                # weight of the loss's rotation part (xy and depth: 1)
     # coarse
     n_hypotheses: int = 5
     positive_rot_noise_deg: float = 10.0
@@ -136,6 +137,8 @@ class TrainConfig:
             raise PoseInputError("perturbation_pool: only with --source scenes (synthetic samples never repeat)")
         if self.loss_scale not in LOSS_SCALES:
             raise PoseInputError(f"loss_scale {self.loss_scale!r}: expected one of {LOSS_SCALES}")
+        if not self.rotation_weight > 0:
+            raise PoseInputError(f"--rotation-weight {self.rotation_weight}: expected > 0")
         if self.n_hypotheses < 2:
             raise PoseInputError(f"n_hypotheses {self.n_hypotheses}: expected >= 2 (one positive, negatives)")
 
@@ -422,7 +425,7 @@ class PoseTrainer:
             T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
             K_crop_t = torch.as_tensor(K_crop, dtype=torch.float64, device=dev)
             if with_loss:
-                losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms, scale))
+                losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms, scale, cfg.rotation_weight))
             T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
             timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
