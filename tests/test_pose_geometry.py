@@ -372,3 +372,10 @@ def test_refiner_loss_scale_divides_each_sample_by_its_own_scale():
         weighted.mean().item(), rel=1e-12)
     with pytest.raises(ValueError, match="rotation_weight"):
         refiner_loss(T_in, K, out, T_gt, pts, None, scale, rotation_weight=0.0)
+    # balanced: the rotation part in each sample's scale, translation in a shared one
+    tscale = torch.full((B,), 0.09, dtype=torch.float64)
+    balanced = parts["rotation"] / scale + (parts["xy"] + parts["depth"]) / tscale
+    assert refiner_loss(T_in, K, out, T_gt, pts, None, scale, translation_scale=tscale).item() == pytest.approx(
+        balanced.mean().item(), rel=1e-12)
+    with pytest.raises(ValueError, match="translation_scale"):
+        refiner_loss(T_in, K, out, T_gt, pts, None, scale, translation_scale=tscale[:2])

@@ -83,6 +83,19 @@ def test_refiner_trained_on_one_scene_reduces_its_pose_error(data):
     assert trained < 0.7 * start, (start, trained)
 
 
+def test_balanced_loss_scale_counts_translation_in_the_mean_diameter(data):
+    root, samples, renderers = data
+    idx = [i % len(samples) for i in range(4)]
+    losses = {}
+    for scale in ("diameter", "balanced"):
+        trainer = PoseTrainer(_config(root, stage="refiner", augment=False, seed=5, loss_scale=scale,
+                                      refiner_iterations=1), samples, renderers)
+        losses[scale] = trainer.train_step(idx)["loss"]  # zero-initialised head: both score the same poses
+    d = np.array([samples.diameters[samples[i].obj_id] for i in idx])
+    assert len(set(d)) > 1  # objects of different sizes, or the two scales would agree
+    assert np.isfinite(losses["balanced"]) and losses["balanced"] != pytest.approx(losses["diameter"], rel=1e-3)
+
+
 def test_coarse_loss_falls_on_a_fixed_batch(data):
     root, samples, renderers = data
     cfg = _config(root, stage="coarse", lr=1e-3, augment=False)
@@ -181,3 +194,4 @@ def test_loss_scale_default_and_old_configs_resume_in_metres():
         TrainConfig(loss_scale="inches").validate()
     with pytest.raises(PoseInputError, match="rotation-weight"):
         TrainConfig(rotation_weight=-1.0).validate()
+    TrainConfig(loss_scale="balanced").validate()

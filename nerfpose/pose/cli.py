@@ -7,7 +7,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py and 
                         [--init CKPT | --resume] [--steps N | --minutes M] [--backbone B]
                         [--crop W H] [--batch-size B] [--lr LR] [--seed S] [--device D]
                         [--threads T] [--nerf-root DIR] [--scenes ID ...] [--checkpoint-every N] [--quiet]
-                        [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|metres] [--rotation-weight W]
+                        [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|balanced|metres] [--rotation-weight W]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
 unknown renderer, an existing run without --resume) is one line naming it and exit code 2, before
@@ -68,8 +68,9 @@ def add_train_parser(verbs) -> None:
                    "on the fly: mesh with a random albedo over windows of the dataset's images) | mixed")
     p.add_argument("--synthetic-fraction", type=float, default=None,
                    help="with --source mixed: probability that a sample is synthetic (default 0.5)")
-    p.add_argument("--loss-scale", default=None, choices=("diameter", "metres"),
-                   help="refiner point distances in units of each object's diameter (default) or in metres (MegaPose)")
+    p.add_argument("--loss-scale", default=None, choices=("diameter", "balanced", "metres"),
+                   help="refiner point distances in units of each object's diameter (default), balanced (rotation in "
+                   "the object's diameter, translation in the mean diameter of the split's objects) or in metres (MegaPose)")
     p.add_argument("--rotation-weight", type=float, default=None,
                    help="refiner: weight of the loss's rotation part, xy and depth weigh 1 (default 1)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")

@@ -122,10 +122,11 @@ def disentangled_point_matching(T_in: torch.Tensor, K_crop, out: torch.Tensor, T
 
 def refiner_loss(T_in: torch.Tensor, K_crop, out: torch.Tensor, T_gt: torch.Tensor,
                  points: torch.Tensor, syms, scale: torch.Tensor | None = None,
-                 rotation_weight: float = 1.0) -> torch.Tensor:
+                 rotation_weight: float = 1.0, translation_scale: torch.Tensor | None = None) -> torch.Tensor:
     """Scalar: batch mean of the three disentangled parts' sum (the rotation part times
     ``rotation_weight``), in metres, or with ``scale`` (B,) (e.g. each sample's object
-    diameter, metres) in units of it.
+    diameter, metres) in units of it. ``translation_scale`` (B,), when given, is the unit of
+    the xy and depth parts instead of ``scale`` (which then scales the rotation part alone).
 
     Why a scale: in metres a 20 deg error of a 16 mm nut costs ~3 mm of point distance and the
     same error of a 20 cm glass ~35 mm, so a batch mixing them hardly trains the nut's rotation.
@@ -135,13 +136,19 @@ def refiner_loss(T_in: torch.Tensor, K_crop, out: torch.Tensor, T_gt: torch.Tens
     if not rotation_weight > 0:
         raise ValueError(f"rotation_weight: expected > 0, got {rotation_weight!r}")
     parts = disentangled_point_matching(T_in, K_crop, out, T_gt, points, syms)
-    total = rotation_weight * parts["rotation"] + parts["xy"] + parts["depth"]
-    if scale is not None:
-        scale = torch.as_tensor(scale, dtype=total.dtype, device=total.device)
-        if scale.shape != total.shape or not bool(torch.all(scale > 0)):
-            raise ValueError(f"scale: expected {tuple(total.shape)} positive values, got {tuple(scale.shape)}")
-        total = total / scale
-    return total.mean()
+    rotation, translation = rotation_weight * parts["rotation"], parts["xy"] + parts["depth"]
+    scale = _check_scale(scale, "scale", rotation)
+    translation_scale = scale if translation_scale is None else _check_scale(translation_scale, "translation_scale", rotation)
+    return (rotation / scale + translation / translation_scale).mean()
+
+
+def _check_scale(scale, name: str, like: torch.Tensor) -> torch.Tensor:
+    if scale is None:
+        return torch.ones_like(like)
+    scale = torch.as_tensor(scale, dtype=like.dtype, device=like.device)
+    if scale.shape != like.shape or not bool(torch.all(scale > 0)):
+        raise ValueError(f"{name}: expected {tuple(like.shape)} positive values, got {tuple(scale.shape)}")
+    return scale
 
 
 def coarse_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:

@@ -61,7 +61,7 @@ from .update import apply_refiner_update
 STAGES = ("coarse", "refiner")
 SOURCES = ("scenes", "synthetic", "mixed")
 RENDERERS = ("mesh", "nerf")
-LOSS_SCALES = ("diameter", "metres")
+LOSS_SCALES = ("diameter", "balanced", "metres")
 
 
 @dataclass
@@ -95,7 +95,10 @@ class TrainConfig:
     perturbation_pool: int = 0                  # 0: a fresh perturbation every time (MegaPose); N > 0: N fixed
                                                 # perturbations per sample drawn once (a finite set to overfit)
     loss_scale: str = "diameter"                # diameter: point distances in units of each object's diameter
-                                                # (a 16 mm nut weighs as much as a 20 cm glass); metres: MegaPose's
+                                                # (a 16 mm nut weighs as much as a 20 cm glass); balanced: rotation
+                                                # part in the object's diameter, xy and depth in the mean diameter
+                                                # of the split's objects (translation errors count in length, as
+                                                # the benchmark's cm); metres: MegaPose's
     rotation_weight: float = 1.0                # weight of the loss's rotation part (xy and depth: 1)
     # coarse
     n_hypotheses: int = 5
@@ -406,9 +409,11 @@ class PoseTrainer:
         pts = torch.as_tensor(pts_np, dtype=torch.float64, device=dev)
         T_gt = torch.as_tensor(batch["T_gt"], dtype=torch.float64, device=dev)
         syms = torch.as_tensor(batch["syms"], dtype=torch.float64, device=dev)
-        scale = None
-        if cfg.loss_scale == "diameter":
+        scale = translation_scale = None
+        if cfg.loss_scale in ("diameter", "balanced"):
             scale = torch.tensor([self.samples.diameters[o] for o in batch["obj_ids"]], dtype=torch.float64, device=dev)
+        if cfg.loss_scale == "balanced":
+            translation_scale = torch.full_like(scale, float(np.mean(list(self.samples.diameters.values()))))
         T = T_start.copy()
         prev_boxes = batch["boxes"]
         losses = []
@@ -425,7 +430,8 @@ class PoseTrainer:
             T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
             K_crop_t = torch.as_tensor(K_crop, dtype=torch.float64, device=dev)
             if with_loss:
-                losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms, scale, cfg.rotation_weight))
+                losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms, scale, cfg.rotation_weight,
+                                           translation_scale))
             T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
             timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
