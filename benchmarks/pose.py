@@ -18,7 +18,7 @@ shaders: glass, metal, ...):
 Checkpoints: ``--coarse`` / ``--refiner`` (run folders), or, when not given, small narrow ones
 trained here on ``train_pbr`` with the mesh renderer for ``--train-minutes`` each.
 
-Run: ``.venv/bin/python benchmarks/pose.py [--dataset build/default] [--coarse RUN --refiner RUN]
+Run: ``.venv/bin/python benchmarks/pose.py [--dataset build/default] [--coarse RUN --refiner RUN [--nerf-refiner RUN]]
 [--train-minutes 4] [--renderers mesh,nerf] [--nerf-root DIR] [--parts a,b] [--out benchmarks/out/pose.json]``.
 ``--parts a`` measures (a) alone (no coarse network needed; (d) for the refiner only).
 Prints a Markdown table and writes the JSON.
@@ -171,6 +171,8 @@ def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str,
 def markdown(res: dict) -> str:
     L = [f"## Pose benchmark on `{res['dataset']}` (split `{res['split']}`, {res['device']}, "
          f"{res['threads']} torch threads)", ""]
+    L += [f"Checkpoints: coarse `{res['coarse']}`, refiner `{res['refiner']}`"
+          + (f" (nerf rows: `{res['nerf_refiner']}`)" if res.get("nerf_refiner") not in (None, res["refiner"]) else ""), ""]
     if res["split"] != "test":
         L += [f"Note: split `{res['split']}` is not held out: networks trained here (or by default) saw these images.", ""]
     L += ["### (a) Refiner alone from perturbed ground truth: median error after 0 / 1 / 2 / 3 iterations", "",
@@ -209,6 +211,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dataset", default=str(REPO / "build" / "default"))
     ap.add_argument("--coarse", default=None, metavar="RUN")
     ap.add_argument("--refiner", default=None, metavar="RUN")
+    ap.add_argument("--nerf-refiner", default=None, metavar="RUN",
+                    help="refiner for the nerf renderer's rows (e.g. one fine-tuned on NeRF renders; default --refiner)")
     ap.add_argument("--train-minutes", type=float, default=4.0, help="per network, when --coarse/--refiner are not given")
     ap.add_argument("--renderers", default="mesh,nerf")
     ap.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default DATASET/nerf)")
@@ -244,15 +248,16 @@ def main(argv=None) -> int:
         refiner = str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))
 
     res = {"dataset": args.dataset, "split": split, "device": args.device, "threads": args.threads,
-           "coarse": coarse, "refiner": refiner, "families": {str(k): v for k, v in families.items()},
-           "parts": sorted(parts), "training": [training_cost(c) for c in (coarse, refiner) if c], "renderers": {}}
+           "coarse": coarse, "refiner": refiner, "nerf_refiner": args.nerf_refiner or refiner, "families": {str(k): v for k, v in families.items()},
+           "parts": sorted(parts), "training": [training_cost(c) for c in dict.fromkeys((coarse, refiner, args.nerf_refiner)) if c],
+           "renderers": {}}
     inputs = load_inputs(args.dataset, split)
     info = read_models_info(args.dataset)
     obj_ids = sorted({g.obj_id for r in inputs.images.values() for g in r.gt})
     syms = {o: symmetry_matrices(info[o], 0.01) for o in obj_ids}
     points = {o: read_model_points(args.dataset, o) for o in obj_ids}
     ck_c = load_pose_checkpoint(coarse, args.device, head="coarse") if coarse else None
-    ck_r = load_pose_checkpoint(refiner, args.device, head="refiner")
+    refiners = {"mesh": refiner, "nerf": args.nerf_refiner or refiner}
     for r in args.renderers.split(","):
         t0 = time.perf_counter()
         try:
@@ -261,10 +266,11 @@ def main(argv=None) -> int:
             res["renderers"][r] = {"skipped": " ".join(str(exc).split())}
             print(f"{r}: skipped ({res['renderers'][r]['skipped']})", file=sys.stderr)
             continue
+        ck_r = load_pose_checkpoint(refiners.get(r, refiner), args.device, head="refiner")
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
         rr = {"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed)} if "a" in parts else {}
         if "b" in parts:
-            rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner, work, families, args.nerf_root, args.device)
+            rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiners.get(r, refiner), work, families, args.nerf_root, args.device)
         rr["wall_s"] = time.perf_counter() - t0
         res["renderers"][r] = rr
         print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)
