@@ -246,10 +246,11 @@ def main(argv=None) -> int:
         coarse = str(train_small(args.dataset, "coarse", args.train_minutes, work / "train_coarse", args.device, args.threads))
     if refiner is None:
         refiner = str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))
+    nerf_refiner = args.nerf_refiner or refiner
 
     res = {"dataset": args.dataset, "split": split, "device": args.device, "threads": args.threads,
-           "coarse": coarse, "refiner": refiner, "nerf_refiner": args.nerf_refiner or refiner, "families": {str(k): v for k, v in families.items()},
-           "parts": sorted(parts), "training": [training_cost(c) for c in dict.fromkeys((coarse, refiner, args.nerf_refiner)) if c],
+           "coarse": coarse, "refiner": refiner, "nerf_refiner": nerf_refiner, "families": {str(k): v for k, v in families.items()},
+           "parts": sorted(parts), "training": [training_cost(c) for c in dict.fromkeys((coarse, refiner, nerf_refiner)) if c],
            "renderers": {}}
     inputs = load_inputs(args.dataset, split)
     info = read_models_info(args.dataset)
@@ -257,7 +258,6 @@ def main(argv=None) -> int:
     syms = {o: symmetry_matrices(info[o], 0.01) for o in obj_ids}
     points = {o: read_model_points(args.dataset, o) for o in obj_ids}
     ck_c = load_pose_checkpoint(coarse, args.device, head="coarse") if coarse else None
-    refiners = {"mesh": refiner, "nerf": args.nerf_refiner or refiner}
     for r in args.renderers.split(","):
         t0 = time.perf_counter()
         try:
@@ -266,11 +266,12 @@ def main(argv=None) -> int:
             res["renderers"][r] = {"skipped": " ".join(str(exc).split())}
             print(f"{r}: skipped ({res['renderers'][r]['skipped']})", file=sys.stderr)
             continue
-        ck_r = load_pose_checkpoint(refiners.get(r, refiner), args.device, head="refiner")
+        refiner_r = nerf_refiner if r == "nerf" else refiner
+        ck_r = load_pose_checkpoint(refiner_r, args.device, head="refiner")
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
         rr = {"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed)} if "a" in parts else {}
         if "b" in parts:
-            rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiners.get(r, refiner), work, families, args.nerf_root, args.device)
+            rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device)
         rr["wall_s"] = time.perf_counter() - t0
         res["renderers"][r] = rr
         print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)
