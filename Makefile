@@ -10,6 +10,8 @@ MANIFEST  ?= manifests/default.yaml
 OUT       ?=
 WORKERS   ?= 1
 PYTEST_ARGS ?=
+# pytest-xdist processes for `make test`; each test file stays on one (module fixtures)
+TEST_WORKERS ?= 2
 EXPERIMENT ?= manifests/experiment.yaml
 EXPERIMENT_OUT ?= build/experiment
 
@@ -33,7 +35,7 @@ experiment: $(STAMP)
 	$(VENV)/bin/nerfpose experiment $(EXPERIMENT) --out $(EXPERIMENT_OUT) --workers $(WORKERS)
 
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/capture_speed.py
