@@ -223,7 +223,8 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--parts", default="a,b", help="comma list of a (refiner alone), b (pipeline, with (c)); (d) always")
-    ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "pose.json"))
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "pose.json"),
+                    help="the JSON report (a .md beside it); a folder gets pose.json inside it")
     args = ap.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -231,6 +232,8 @@ def main(argv=None) -> int:
         print(f"benchmarks/pose.py: {args.dataset}/dataset.json not found (build the dataset first: make dataset)", file=sys.stderr)
         return 2
     out_path = Path(args.out)
+    if out_path.is_dir():  # a folder: write into it rather than fail after the whole benchmark
+        out_path = out_path / "pose.json"
     work = out_path.parent / (out_path.stem + "_work")
     work.mkdir(parents=True, exist_ok=True)
     index = DatasetIndex.load(args.dataset)
