@@ -39,7 +39,8 @@ def tiny_experiment() -> dict:
                     "splits": {"val": 0.0, "test": 0.2}},
         "render": {"preset": "draft", "samples": 2, "denoise": False, "device": "cpu"},
         "scenes": [section, {**section, "split": "train_pbr", "objects": [1]},
-                   {**section, "split": "test", "objects": [11, 12], "objects_per_scene": [2, 2]}],
+                   # one test image, one glass and one metal target: the estimates dominate this file's time
+                   {**section, "split": "test", "objects": [11, 12], "objects_per_scene": [2, 2], "views_per_scene": 1}],
         "experiment": {"pretrain": {"split": "pretrain", "renderer": "mesh", "coarse_steps": 2, "refiner_steps": 2,
                                     "source": "mixed"},
                        "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1},
