@@ -102,13 +102,15 @@ def training_cost(ckpt_path: str | Path) -> dict:
 # -- (a) refiner alone ------------------------------------------------------------------------
 
 
-def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, float]:
-    """(rotation error deg, translation error cm), the symmetry that best matches the rotation."""
+def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, float, float]:
+    """(rotation error deg, translation error cm, its depth part |dz| cm), the symmetry that best
+    matches the rotation."""
     G = T_gt[None] @ syms                      # equivalent ground-truth poses
     cos = (np.einsum("ij,sij->s", T[:3, :3], G[:, :3, :3]) - 1.0) / 2.0
     ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     s = int(np.argmin(ang))
-    return float(ang[s]), float(100.0 * np.linalg.norm(T[:3, 3] - G[s, :3, 3]))
+    d = T[:3, 3] - G[s, :3, 3]
+    return float(ang[s]), float(100.0 * np.linalg.norm(d)), float(100.0 * abs(d[2]))
 
 
 def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], syms: dict[int, np.ndarray],
@@ -130,9 +132,10 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
                 errs.setdefault(families[g.obj_id], []).append([_errors(T, g.T_cam_obj, syms[g.obj_id]) for T in trace])
     out = {}
     for fam, e in sorted(errs.items()):
-        a = np.asarray(e)  # (n, iterations + 1, 2)
+        a = np.asarray(e)  # (n, iterations + 1, 3)
         out[fam] = {"n": len(a), "rot_deg": np.median(a[:, :, 0], axis=0).round(3).tolist(),
-                    "trans_cm": np.median(a[:, :, 1], axis=0).round(3).tolist()}
+                    "trans_cm": np.median(a[:, :, 1], axis=0).round(3).tolist(),
+                    "depth_cm": np.median(a[:, :, 2], axis=0).round(3).tolist()}
     return out
 
 
@@ -176,11 +179,13 @@ def markdown(res: dict) -> str:
     if res["split"] != "test":
         L += [f"Note: split `{res['split']}` is not held out: networks trained here (or by default) saw these images.", ""]
     L += ["### (a) Refiner alone from perturbed ground truth: median error after 0 / 1 / 2 / 3 iterations", "",
-          "| Renderer | Material | n | rotation (deg) | translation (cm) |", "|---|---|---|---|---|"]
+          "| Renderer | Material | n | rotation (deg) | translation (cm) | its depth part, abs(dz) (cm) |",
+          "|---|---|---|---|---|---|"]
     for r, rr in res["renderers"].items():
         for fam, a in rr.get("refiner_alone", {}).items():
             L.append(f"| {r} | {fam} | {a['n']} | {' / '.join(f'{v:.1f}' for v in a['rot_deg'])} | "
-                     f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} |")
+                     f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} | "
+                     f"{' / '.join(f'{v:.2f}' for v in a['depth_cm'])} |")
     L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
           "Targets: ground truth with visib_fract >= 0.1 (eval's); every instance with visib_fract > 0 is estimated "
           "and timed.", "",
