@@ -76,4 +76,4 @@ scenes:                       # physics-dropped BOP scenes, one section per spli
       min_objects: 1          # fewer left after removing misfits: redraw the drop
   - <<: *train_pbr            # held-out test scenes (test/<scene>/): same settings, disjoint seeds
     split: test
-    count: 6
+    count: 30                 # 120 images: with 6 (24) one glass target moved a glass AR cell by ~17 points
