@@ -43,7 +43,8 @@ def tiny_experiment() -> dict:
                    {**section, "split": "test", "objects": [11, 12], "objects_per_scene": [2, 2], "views_per_scene": 1}],
         "experiment": {"pretrain": {"split": "pretrain", "renderer": "mesh", "coarse_steps": 2, "refiner_steps": 2,
                                     "source": "mixed"},
-                       "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1},
+                       "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1,
+                                    "loss_scale": "balanced", "rotation_weight": 2.0},
                        "nerf": {"steps": 2}, "pose": {"backbone": "narrow", "crop": [32, 24], "batch_size": 2, "iterations": 1},
                        "overlay_images": 2},
     }
@@ -122,6 +123,11 @@ def test_every_artefact_exists_and_every_cell_is_computed_from_the_results(refer
         payload = torch.load(out / "runs" / f"finetune_{net}" / "checkpoint.pt", map_location="cpu", weights_only=False)
         assert payload["extra"]["init_from"] == str(out / "runs" / f"pretrain_{net}" / "checkpoint.pt")
         assert payload["train_config"]["split"] == "train_pbr" and payload["train_config"]["renderer"] == "nerf"
+    # the stage's refiner loss settings reach the refiner's training (and only it)
+    refiner = torch.load(out / "runs" / "finetune_refiner" / "checkpoint.pt", map_location="cpu", weights_only=False)
+    assert refiner["train_config"]["loss_scale"] == "balanced" and refiner["train_config"]["rotation_weight"] == 2.0
+    pre = torch.load(out / "runs" / "pretrain_refiner" / "checkpoint.pt", map_location="cpu", weights_only=False)
+    assert pre["train_config"]["loss_scale"] == "diameter" and pre["train_config"]["rotation_weight"] == 1.0
 
 
 def _wait_for(cond, proc, timeout=300.0, what=""):
@@ -181,7 +187,24 @@ def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp
     data["experiment"]["pretrain"]["source"] = "real"
     res = experiment(write_manifest(tmp_path / "d.yaml", data), tmp_path / "d")
     assert res.returncode == 2 and "experiment.pretrain.source" in res.stderr and "'real'" in res.stderr
-    assert not any((tmp_path / d).exists() for d in ("a", "b", "c", "d"))
+    data = tiny_experiment()
+    data["experiment"]["finetune"]["loss_scale"] = "pixels"
+    res = experiment(write_manifest(tmp_path / "e.yaml", data), tmp_path / "e")
+    assert res.returncode == 2 and "experiment.finetune.loss_scale" in res.stderr and "'pixels'" in res.stderr
+    assert not any((tmp_path / d).exists() for d in ("a", "b", "c", "d", "e"))
+
+
+def test_stage_keys_leave_unset_loss_fields_out():
+    """Experiments written before loss_scale / rotation_weight existed keep their step keys; the
+    coarse network's key ignores the refiner's loss settings."""
+    from nerfpose.experiment.config import StageSpec
+
+    old_fields = {"split", "renderer", "coarse_steps", "refiner_steps", "source", "synthetic_fraction"}
+    plain = StageSpec("train_pbr", "nerf", 100, 100)
+    assert set(plain.key_inputs("refiner")) == set(plain.key_inputs("coarse")) == old_fields
+    tuned = StageSpec("train_pbr", "nerf", 100, 100, loss_scale="balanced", rotation_weight=3.0)
+    assert tuned.key_inputs("coarse") == plain.key_inputs("coarse")
+    assert tuned.key_inputs("refiner") == {**plain.key_inputs("refiner"), "loss_scale": "balanced", "rotation_weight": 3.0}
 
 
 def test_dry_run_lists_done_steps_and_estimates_the_rest(reference, tmp_path, capsys):

@@ -29,12 +29,25 @@ class StageSpec:
     # synthetic crops of the split's objects (DESIGN §7), or a mix (`pose train --source`)
     source: str = "scenes"
     synthetic_fraction: float = field(default=0.5, metadata={"ge": 0.0, "le": 1.0})
+    # refiner loss (`pose train --loss-scale / --rotation-weight`); None: pose train's default.
+    # Unset fields stay out of the step keys, so experiments written before they existed keep theirs.
+    loss_scale: str | None = None
+    rotation_weight: float | None = field(default=None, metadata={"gt": 0.0})
 
     def check(self, path: str) -> None:
         if self.renderer not in ("mesh", "nerf"):
             raise SchemaError(f"{path}.renderer", f"expected 'mesh' or 'nerf', got {self.renderer!r}")
         if self.source not in ("scenes", "synthetic", "mixed"):
             raise SchemaError(f"{path}.source", f"expected 'scenes', 'synthetic' or 'mixed', got {self.source!r}")
+        if self.loss_scale not in (None, "diameter", "balanced", "metres"):
+            raise SchemaError(f"{path}.loss_scale",
+                              f"expected 'diameter', 'balanced' or 'metres', got {self.loss_scale!r}")
+
+    def key_inputs(self, net: str) -> dict:
+        """What identifies this stage's training of ``net`` (coarse | refiner) in a step key: the
+        refiner-only loss fields are left out when unset, and always for the coarse network."""
+        return {k: v for k, v in self.__dict__.items()
+                if not (k in ("loss_scale", "rotation_weight") and (v is None or net != "refiner"))}
 
 
 @dataclass(frozen=True)

@@ -128,6 +128,10 @@ def _pose_train(out: Path, dataset: Path, name: str, stage: StageSpec, net: str,
             cmd += ["--synthetic-fraction", str(stage.synthetic_fraction)]
         if init is not None:
             cmd += ["--init", str(init)]
+        if net == "refiner" and stage.loss_scale is not None:
+            cmd += ["--loss-scale", stage.loss_scale]
+        if net == "refiner" and stage.rotation_weight is not None:
+            cmd += ["--rotation-weight", str(stage.rotation_weight)]
     _run_child(cmd, out / "logs" / f"{name}.log", name)
     summary = json.loads((run_dir / "summary.json").read_text())
     return {"run": str(run_dir), "checkpoint": str(ckpt), "resumed": resume, "summary": summary}
@@ -194,7 +198,7 @@ def experiment_steps(manifest_path: Path, manifest, exp: ExperimentSpec, out: Pa
     for stage_name, stage in (("pretrain", exp.pretrain), ("finetune", exp.finetune)):
         for net in NETWORKS:
             name = f"{stage_name}_{net}"
-            inputs = {"build": k_build, "stage": stage.__dict__, "pose": {**exp.pose.__dict__, "crop": list(exp.pose.crop)},
+            inputs = {"build": k_build, "stage": stage.key_inputs(net), "pose": {**exp.pose.__dict__, "crop": list(exp.pose.crop)},
                       "net": net}
             if stage.renderer == "nerf":
                 inputs["nerf"] = k_nerf
