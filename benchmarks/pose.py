@@ -113,13 +113,24 @@ def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, f
     return float(ang[s]), float(100.0 * np.linalg.norm(d)), float(100.0 * abs(d[2]))
 
 
+def _medians(e: list) -> dict:
+    a = np.asarray(e)  # (n, iterations + 1, 3)
+    return {"n": len(a), "rot_deg": np.median(a[:, :, 0], axis=0).round(3).tolist(),
+            "trans_cm": np.median(a[:, :, 1], axis=0).round(3).tolist(),
+            "depth_cm": np.median(a[:, :, 2], axis=0).round(3).tolist()}
+
+
 def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], syms: dict[int, np.ndarray],
-                  draws: int, seed: int, iterations: int = 3) -> dict:
+                  draws: int, seed: int, iterations: int = 3, scene_ids: set[int] | None = None) -> dict:
+    """Medians per material family, and per object under ``"per_object"`` (same draws)."""
     from PIL import Image
 
     rng = np.random.default_rng(seed)
     errs: dict[str, list] = {}
+    per_obj: dict[int, list] = {}
     for (sid, iid), rec in sorted(inputs.images.items()):
+        if scene_ids is not None and sid not in scene_ids:
+            continue
         gts = [g for g in rec.gt if g.visib_fract >= 0.1 and g.obj_id in estimator.renderers]
         if not gts:
             continue
@@ -129,13 +140,14 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
                 trace: list = []
                 estimator.refine(rgb, rec.K, g.obj_id, T0, iterations=iterations, trace=trace)
                 trace = [T0] + trace + [trace[-1] if trace else T0] * (iterations - len(trace))
-                errs.setdefault(families[g.obj_id], []).append([_errors(T, g.T_cam_obj, syms[g.obj_id]) for T in trace])
-    out = {}
-    for fam, e in sorted(errs.items()):
-        a = np.asarray(e)  # (n, iterations + 1, 3)
-        out[fam] = {"n": len(a), "rot_deg": np.median(a[:, :, 0], axis=0).round(3).tolist(),
-                    "trans_cm": np.median(a[:, :, 1], axis=0).round(3).tolist(),
-                    "depth_cm": np.median(a[:, :, 2], axis=0).round(3).tolist()}
+                row = [_errors(T, g.T_cam_obj, syms[g.obj_id]) for T in trace]
+                errs.setdefault(families[g.obj_id], []).append(row)
+                per_obj.setdefault(g.obj_id, []).append(row)
+    if not errs:
+        raise PoseInputError("benchmark (a): no target with visib_fract >= 0.1"
+                             + (f" in scenes {sorted(scene_ids)}" if scene_ids is not None else ""))
+    out = {fam: _medians(e) for fam, e in sorted(errs.items())}
+    out["per_object"] = {str(o): _medians(e) for o, e in sorted(per_obj.items())}
     return out
 
 
@@ -178,11 +190,16 @@ def markdown(res: dict) -> str:
           + (f" (nerf rows: `{res['nerf_refiner']}`)" if res.get("nerf_refiner") not in (None, res["refiner"]) else ""), ""]
     if res["split"] != "test":
         L += [f"Note: split `{res['split']}` is not held out: networks trained here (or by default) saw these images.", ""]
+    if res.get("scenes"):
+        L += [f"Part (a) on scenes {' '.join(map(str, res['scenes']))} of the split only.", ""]
     L += ["### (a) Refiner alone from perturbed ground truth: median error after 0 / 1 / 2 / 3 iterations", "",
           "| Renderer | Material | n | rotation (deg) | translation (cm) | its depth part, abs(dz) (cm) |",
           "|---|---|---|---|---|---|"]
     for r, rr in res["renderers"].items():
-        for fam, a in rr.get("refiner_alone", {}).items():
+        ra = dict(rr.get("refiner_alone", {}))
+        per_obj = ra.pop("per_object", {})
+        rows = list(ra.items()) + [(f"obj {o} ({res['families'].get(o, '?')})", a) for o, a in per_obj.items()]
+        for fam, a in rows:
             L.append(f"| {r} | {fam} | {a['n']} | {' / '.join(f'{v:.1f}' for v in a['rot_deg'])} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['depth_cm'])} |")
@@ -222,6 +239,8 @@ def main(argv=None) -> int:
     ap.add_argument("--renderers", default="mesh,nerf")
     ap.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default DATASET/nerf)")
     ap.add_argument("--split", default=None, help="default: test when the dataset has it, else train_pbr")
+    ap.add_argument("--scenes", type=int, nargs="+", default=None, metavar="ID",
+                    help="part (a) on these scene ids of the split only (e.g. training scenes both of two runs saw)")
     ap.add_argument("--draws", type=int, default=2, help="perturbations per object for (a)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
@@ -246,6 +265,9 @@ def main(argv=None) -> int:
     split = args.split or pick_split(index)
 
     parts = set(args.parts.split(","))
+    if args.scenes is not None and "b" in parts:
+        print("benchmarks/pose.py: --scenes restricts part (a) only: pass --parts a", file=sys.stderr)
+        return 2
     if not parts or not parts <= {"a", "b"}:
         print(f"benchmarks/pose.py: --parts {args.parts!r}: expected a comma list of a, b", file=sys.stderr)
         return 2
@@ -256,7 +278,7 @@ def main(argv=None) -> int:
         refiner = str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))
     nerf_refiner = args.nerf_refiner or refiner
 
-    res = {"dataset": args.dataset, "split": split, "device": args.device, "threads": args.threads,
+    res = {"dataset": args.dataset, "split": split, "scenes": args.scenes, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": refiner, "nerf_refiner": nerf_refiner, "families": {str(k): v for k, v in families.items()},
            "parts": sorted(parts), "training": [training_cost(c) for c in dict.fromkeys((coarse, refiner, nerf_refiner)) if c],
            "renderers": {}}
@@ -277,7 +299,9 @@ def main(argv=None) -> int:
         refiner_r = nerf_refiner if r == "nerf" else refiner
         ck_r = load_pose_checkpoint(refiner_r, args.device, head="refiner")
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
-        rr = {"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed)} if "a" in parts else {}
+        scene_ids = None if args.scenes is None else set(args.scenes)
+        rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, scene_ids=scene_ids)}
+              if "a" in parts else {})
         if "b" in parts:
             rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device)
         rr["wall_s"] = time.perf_counter() - t0
