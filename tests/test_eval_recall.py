@@ -130,3 +130,22 @@ def test_recall_of_single_pairs_equals_greedy_matching():
     curve = RC.recall_curve(groups, "RETE", lambda o: thr)
     assert curve.n_targets == 202
     assert curve.recalls.tolist() == pytest.approx((expected / 202).tolist())
+
+
+def test_matched_counts_give_the_pooled_recall_of_any_multiset_of_groups():
+    """What the experiment's bootstrap relies on: recall of resampled groups from per-group counts."""
+    rng = np.random.default_rng(3)
+    groups = []
+    for i in range(12):  # groups of 1-3 targets and 0-4 estimates, two objects, errors around the thresholds
+        n_t, n_e = int(rng.integers(1, 4)), int(rng.integers(0, 5))
+        errors = {"E": rng.uniform(0, 1, (n_e, n_t))} if n_e else {}
+        groups.append(RC.Group(0, i, 1 + i % 2, n_targets=n_t, n_estimates=n_e, errors=errors))
+    thr = lambda o: np.linspace(0.05, 0.5 + 0.2 * o, 10)  # noqa: E731
+    counts_per_group = RC.matched_counts(groups, "E", thr)
+    n_targets = np.array([g.n_targets for g in groups])
+    assert counts_per_group.shape == (12, 10) and (counts_per_group <= n_targets[:, None]).all()
+    for _ in range(20):
+        counts = np.bincount(rng.integers(0, 12, 12), minlength=12)
+        picked = [g for g, c in zip(groups, counts) for _ in range(c)]
+        want = RC.recall_curve(picked, "E", thr).recalls
+        assert ((counts @ counts_per_group) / (counts @ n_targets)).tolist() == want.tolist()

@@ -189,6 +189,18 @@ def recall_curve(groups: Iterable[Group], name: str,
     return RecallCurve(np.array([recall(int(x), total_t) for x in total_m]), per_obj, total_t)
 
 
+def matched_counts(groups: Sequence[Group], name: str, thresholds: Callable[[int], np.ndarray],
+                   strict: bool = True, similarity: bool = False) -> np.ndarray:
+    """(n_groups, n_thr) int: targets of each group matched at each threshold of error ``name``.
+
+    A group's matches never depend on another group, so the pooled recall of any multiset of
+    groups is ``counts @ matched / counts @ n_targets`` (what a bootstrap over groups needs,
+    without scoring each resample again).
+    """
+    rows = [np.rint(recall_curve([g], name, thresholds, strict, similarity).recalls * g.n_targets) for g in groups]
+    return np.array(rows, dtype=np.int64).reshape(len(rows), -1)
+
+
 def count_targets(visib_fracts: Sequence[float], visib_gt_min: float = VISIB_GT_MIN) -> int:
     """Number of GT instances that are targets: ``visib_fract >= visib_gt_min``."""
     return int(sum(1 for v in visib_fracts if float(v) >= visib_gt_min))

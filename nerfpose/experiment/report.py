@@ -59,7 +59,6 @@ class _ScoredGroups:
         from ..eval.results import read_results
         from ..formats import bop_read
 
-        self._rc = RC
         cfg = EvalConfig(visib_gt_min=VISIB_GT_MIN)
         images = load_ground_truth(str(dataset), split, targets_path)
         infos = bop_read.read_models_info(str(dataset))
@@ -68,25 +67,43 @@ class _ScoredGroups:
         groups, _ = build_groups(read_results(results_csv), images, self.models, cfg)
         # keyed by (scene, image, object): two configurations' groups pair up by key
         self.groups = {(g.scene_id, g.im_id, g.obj_id): g for g in groups if g.n_targets > 0}
-        self.width = bop_read.read_camera(str(dataset)).width
+        self.keys = sorted(self.groups)
+        self._index = {k: i for i, k in enumerate(self.keys)}
+        width = bop_read.read_camera(str(dataset)).width
+        thresholds = {"MSSD": lambda o: RC.MSSD_FRACTIONS * self.models[o].diameter,
+                      "MSPD": lambda o: RC.mspd_thresholds_px(width)}
+        # Each group's matched-target counts once; AR_BOP of any resample is then a weighted sum
+        # (exact integers: the same numbers as scoring the resampled groups one by one).
+        ordered = [self.groups[k] for k in self.keys]
+        self._targets = np.array([g.n_targets for g in ordered], dtype=np.int64)
+        self._matched = {name: RC.matched_counts(ordered, name, thr) for name, thr in thresholds.items()}
+
+    def ar_bop_of_counts(self, counts: np.ndarray) -> float:
+        """AR_BOP of a multiset of groups: ``counts[i]`` copies of ``self.keys[i]``."""
+        counts = np.asarray(counts, dtype=np.int64)
+        total = int(counts @ self._targets)
+        if total == 0:
+            return 0.0
+        return 0.5 * sum(float(np.mean((counts @ self._matched[n]) / total)) for n in ("MSSD", "MSPD"))
 
     def ar_bop(self, keys) -> float:
-        RC, models = self._rc, self.models
-        pick = [self.groups[k] for k in keys]
-        mssd = lambda o: RC.MSSD_FRACTIONS * models[o].diameter  # noqa: E731
-        mspd = lambda o: RC.mspd_thresholds_px(self.width)  # noqa: E731
-        return 0.5 * (RC.recall_curve(pick, "MSSD", mssd).average + RC.recall_curve(pick, "MSPD", mspd).average)
+        """AR_BOP over the groups ``keys`` (repeats count again), as ``nerfpose eval`` pools them."""
+        return self.ar_bop_of_counts(np.bincount([self._index[k] for k in keys], minlength=len(self.keys)))
+
+    def resample_counts(self, rng: np.random.Generator) -> np.ndarray:
+        """One bootstrap resample: as many groups as there are, drawn with replacement, as counts."""
+        n = len(self.keys)
+        return np.bincount(rng.integers(0, n, n), minlength=n)
 
 
 def bootstrap_ar_bop(results_csv: str, dataset: Path, split: str, targets_path: str, n: int = BOOTSTRAP_SAMPLES,
                      seed: int = 0) -> tuple[float, float] | None:
     """95 % percentile interval of AR_BOP over image-object groups resampled with replacement."""
     scored = _ScoredGroups(results_csv, dataset, split, targets_path)
-    keys = sorted(scored.groups)
-    if not keys:
+    if not scored.keys:
         return None
     rng = np.random.default_rng(seed)
-    values = [scored.ar_bop([keys[i] for i in rng.integers(0, len(keys), len(keys))]) for _ in range(n)]
+    values = [scored.ar_bop_of_counts(scored.resample_counts(rng)) for _ in range(n)]
     lo, hi = np.percentile(values, [2.5, 97.5])
     return float(lo), float(hi)
 
@@ -102,14 +119,14 @@ def paired_bootstrap_difference(csv_a: str, csv_b: str, dataset: Path, split: st
 
 
 def _paired_difference(a: _ScoredGroups, b: _ScoredGroups, n: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> dict | None:
-    keys = sorted(a.groups)
-    if not keys or sorted(b.groups) != keys:
+    keys = a.keys
+    if not keys or b.keys != keys:
         return None
     rng = np.random.default_rng(seed)
     diffs = []
     for _ in range(n):
-        pick = [keys[i] for i in rng.integers(0, len(keys), len(keys))]
-        diffs.append(b.ar_bop(pick) - a.ar_bop(pick))
+        counts = a.resample_counts(rng)  # the same resample for both
+        diffs.append(b.ar_bop_of_counts(counts) - a.ar_bop_of_counts(counts))
     lo, hi = np.percentile(diffs, [2.5, 97.5])
     return {"difference": b.ar_bop(keys) - a.ar_bop(keys), "ci95": [float(lo), float(hi)],
             "p_better": float(np.mean(np.asarray(diffs) > 0)), "p_worse": float(np.mean(np.asarray(diffs) < 0)),
