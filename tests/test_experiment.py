@@ -141,11 +141,16 @@ def _wait_for(cond, proc, timeout=300.0, what=""):
 def test_killed_during_nerf_and_finetuning_resumes_to_the_same_tables(reference, tmp_path):
     manifest, ref = reference
     out = tmp_path / "killed"
-    # the dataset is built as in the reference (the build's own resume is tested in test_farm.py)
-    out.mkdir()
-    shutil.copytree(ref / "dataset", out / "dataset", ignore=shutil.ignore_patterns("nerf"))
-    (out / "steps").mkdir()
-    shutil.copy(ref / "steps" / "build.json", out / "steps" / "build.json")
+    # The reference's build, pretraining and pretrained estimates are kept (the build's own resume
+    # is tested in test_farm.py, a pose run's in test_pose_training.py); the NeRFs, the fine-tuning
+    # and the fine-tuned estimate are removed, and the experiment is killed while it trains each.
+    shutil.copytree(ref, out)
+    for pattern in ("experiment.*", "dataset/nerf", "dataset/logs/nerf__*", "steps/nerf.json", "*/finetune_*",
+                    "*/estimate_nerf_finetuned.*", "*/nerf_finetuned*"):
+        for path in out.glob(pattern):
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+    assert sorted(p.stem for p in (out / "steps").iterdir()) == [
+        "build", "estimate_mesh_pretrained", "estimate_nerf_pretrained", "pretrain_coarse", "pretrain_refiner"]
     for stage, cond in (("nerf", lambda: any((out / "dataset" / ".work").glob("nerf__obj_*/nerf"))),
                         ("finetune", lambda: (out / "logs" / "finetune_coarse.log").is_file())):
         proc = subprocess.Popen([sys.executable, "-m", "nerfpose.cli", "experiment", str(manifest), "--out", str(out)],
@@ -156,11 +161,15 @@ def test_killed_during_nerf_and_finetuning_resumes_to_the_same_tables(reference,
         assert not (out / "experiment.json").exists()
     res = experiment(manifest, out)
     assert res.returncode == 0, res.stdout + res.stderr
-    assert "[build] up to date" in res.stdout and "[pretrain_coarse] up to date" in res.stdout
-    assert "[finetune_coarse] running" in res.stdout
-    a = json.loads((ref / "experiment.json").read_text())["tables"]
-    b = json.loads((out / "experiment.json").read_text())["tables"]
-    assert a == b
+    for step in ("build", "nerf", "pretrain_coarse", "pretrain_refiner", "estimate_mesh_pretrained"):
+        assert f"[{step}] up to date" in res.stdout, step
+    assert "[finetune_coarse] running" in res.stdout and "[estimate_nerf_finetuned] running" in res.stdout
+    # the retrained NeRFs and the fine-tuning after two kills give the reference's numbers
+    a = json.loads((ref / "experiment.json").read_text())
+    b = json.loads((out / "experiment.json").read_text())
+    assert a["tables"] == b["tables"]
+    # the copied folder reads its own results, not the reference's (paths in step markers are not used)
+    assert [c["results"] for c in b["configurations"]] == [str(out / "results" / f"{s}.csv") for s in SLUGS]
 
 
 def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp_path, capsys):

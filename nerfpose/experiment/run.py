@@ -297,8 +297,9 @@ def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int 
             if until and (st.name == until or st.name == f"{until}_refiner"
                           or (until == "estimate" and st.name == "estimate_nerf_finetuned")):
                 return {}
-        results = {c: done[f"estimate_{config_slug(c)}"]["results"] for c, _, _ in CONFIGURATIONS}
-        viz = {c: done[f"estimate_{config_slug(c)}"]["viz"] for c, _, _ in CONFIGURATIONS}
+        # paths from this folder, not from the markers: a moved or copied experiment folder reads its own files
+        results = {c: str(out / "results" / f"{config_slug(c)}.csv") for c, _, _ in CONFIGURATIONS}
+        viz = {c: str(out / "viz" / config_slug(c)) if exp.overlay_images else None for c, _, _ in CONFIGURATIONS}
         # The tables are recomputed from the results CSVs every time (seconds): they are never
         # stale, and a changed evaluation reads the same estimates.
         tables = evaluate_configurations(out / "dataset", exp, results, shaders, out / "eval")
