@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+# `make test` runs two pytest processes on two cores: one torch/OpenMP thread each, and the same
+# for the child processes tests start (pose and NeRF CLIs), else four spinning threads share two
+# cores and every parallel region stalls. Set before torch is imported anywhere.
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") != "1":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 import pytest
@@ -49,9 +56,20 @@ def one_torch_thread():
 
 
 @pytest.fixture(scope="session")
-def smoke_build(tmp_path_factory) -> Path:
-    """manifests/smoke.yaml built once per test session."""
-    return build(SMOKE, tmp_path_factory.mktemp("smoke") / "out")
+def smoke_build(tmp_path_factory, worker_id) -> Path:
+    """manifests/smoke.yaml built once per test run, shared by the pytest-xdist workers (the first
+    to ask builds it under a file lock; tests only read it, those that write copy it first)."""
+    if worker_id == "master":  # not under xdist
+        return build(SMOKE, tmp_path_factory.mktemp("smoke") / "out")
+    from filelock import FileLock
+
+    shared = tmp_path_factory.getbasetemp().parent  # the run's folder, common to all workers
+    out, done = shared / "smoke_build" / "out", shared / "smoke_build" / "built"
+    with FileLock(str(shared / "smoke_build.lock")):
+        if not done.is_file():  # a build that failed in another worker resumes here
+            build(SMOKE, out)
+            done.touch()
+    return out
 
 
 @pytest.fixture(scope="module")
