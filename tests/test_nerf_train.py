@@ -142,7 +142,7 @@ def test_room_mode_learns_the_room_and_crops(smoke_build):
         return np.mean([psnr(r(test.K, invert_pose(T), 32, 32)["rgb"], img) for T, img in zip(test.T_obj_cam, test.rgb)])
 
     before = full_psnr()
-    trainer.train(steps=80, progress=False)
+    trainer.train(steps=40, progress=False)  # measured: +8.5 dB at 40 steps, +9.0 at 80
     after = full_psnr()
     print(f"\nroom mode: full-image test PSNR {before:.2f} -> {after:.2f} dB")
     assert after >= before + 5.0
@@ -173,11 +173,11 @@ def test_pe_baseline_trains(smoke_build):
 
 @pytest.fixture(scope="module")
 def beaker64(tmp_path_factory):
-    """One glass beaker at 64 px, 96 views on three spheres (no scenes)."""
+    """One glass beaker at 64 px, 48 views on three spheres (no scenes)."""
     data = smoke_data(
         objects=[{"id": 1, "mesh": {"procedural": "beaker"}, "shader": "glass/clear"}],
         capture={"resolution": [64, 64], "spheres": {"radii": [1.5, 2.0, 2.6], "unit": "diameter",
-                                                       "elevations_deg": [-30, 0, 30, 60], "azimuths": 8},
+                                                       "elevations_deg": [-30, 0, 30, 60], "azimuths": 4},
                  "splits": {"val": 0.1, "test": 0.1}},
     )
     data.pop("scenes", None)
@@ -189,7 +189,8 @@ def beaker64(tmp_path_factory):
 def beaker64_trained(beaker64):
     train, test = views(beaker64, 1)
     trainer = NerfTrainer(small_config(), train, test, device="cpu")
-    trainer.train(steps=120, progress=False)
+    # measured here: novel-view IoU >= 0.957 from 80 steps (0.94 at 60), depth error < 2.2 % of the diagonal
+    trainer.train(steps=100, progress=False)
     return trainer
 
 

@@ -21,6 +21,7 @@ def _glass_manifest(tmp, name, render):
         capture={"resolution": [32, 32], "spheres": {"radii": [1.5, 2.0, 2.6], "elevations_deg": [0, 30], "azimuths": 2},
                  "splits": {"val": 0.0, "test": 0.0}},
         render=render,
+        scenes=None,  # captures only: these tests look at the glass in the capture room
     )
     data["render"] = render
     return write_manifest(tmp / f"{name}.yaml", data)

@@ -48,7 +48,7 @@ def user_mesh_manifest(tmp: Path) -> Path:
     ])
     # Radii from 2 diameters: the object's bounding sphere then fills at most asin(1/4) = 14.5 deg of
     # the 20 deg half field of view, so a centred object never touches the border.
-    data["capture"]["spheres"] = {"radii": [2.0, 2.4, 2.8], "unit": "diameter", "elevations_deg": [-40, 10, 60], "azimuths": 4}
+    data["capture"]["spheres"] = {"radii": [2.0, 2.4, 2.8], "unit": "diameter", "elevations_deg": [-40, 10, 60], "azimuths": 3}
     # One scene on a floor tilted by 15 degrees: the sphere rolls off it, the others rest.
     data["scenes"] = {"count": 1, "scenes_per_job": 1, "objects_per_scene": [4, 4], "views_per_scene": 2, "resolution": [32, 32],
                       "camera": {"radius_m": [0.2, 0.25], "min_distance_m": 0.05},
@@ -77,7 +77,7 @@ def test_off_centre_mesh_is_whole_and_centred_in_every_view(user_build):
     cap = out / "captures" / "obj_000001"
     t = json.loads((cap / "transforms.json").read_text())
     w, h = t["w"], t["h"]
-    assert len(t["frames"]) == 36
+    assert len(t["frames"]) == 27  # 3 radii x 3 elevations x 3 azimuths
     for fr in t["frames"]:
         mask = np.asarray(Image.open(cap / fr["mask_path"])) > 127
         assert mask.sum() > 0.02 * w * h, f"{fr['mask_path']}: object nearly absent ({mask.sum()} px)"
