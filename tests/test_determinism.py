@@ -35,7 +35,7 @@ def _outputs(root):
 def test_same_seed_same_outputs_other_seed_differs(tmp_path):
     m0 = write_manifest(tmp_path / "seed0.yaml", _tiny(0))
     m0b = write_manifest(tmp_path / "seed0_again.yaml", _tiny(0))
-    m1 = write_manifest(tmp_path / "seed1.yaml", _tiny(1))
+    m1 = write_manifest(tmp_path / "seed1.yaml", {**_tiny(1), "scenes": None})  # only its captures are compared
     a = _outputs(build(m0, tmp_path / "a"))
     b = _outputs(build(m0b, tmp_path / "b"))
     c = _outputs(build(m1, tmp_path / "c"))

@@ -138,7 +138,9 @@ def _wait_for(cond, proc, timeout=300.0, what=""):
         time.sleep(0.1)
 
 
-def test_killed_during_nerf_and_finetuning_resumes_to_the_same_tables(reference, tmp_path):
+def test_killed_during_nerf_and_finetuning_resumes_to_the_same_networks(reference, tmp_path):
+    import torch
+
     manifest, ref = reference
     out = tmp_path / "killed"
     # The reference's build, pretraining and pretrained estimates are kept (the build's own resume
@@ -159,16 +161,36 @@ def test_killed_during_nerf_and_finetuning_resumes_to_the_same_tables(reference,
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         assert not (out / "experiment.json").exists()
-    res = experiment(manifest, out)
+    # resumed up to the fine-tuning (the estimates are functions of these networks, and the report of
+    # the estimates: the test above checks those against the reference folder)
+    res = experiment(manifest, out, "--until", "finetune")
     assert res.returncode == 0, res.stdout + res.stderr
-    for step in ("build", "nerf", "pretrain_coarse", "pretrain_refiner", "estimate_mesh_pretrained"):
+    for step in ("build", "nerf", "pretrain_coarse", "pretrain_refiner"):
         assert f"[{step}] up to date" in res.stdout, step
-    assert "[finetune_coarse] running" in res.stdout and "[estimate_nerf_finetuned] running" in res.stdout
-    # the retrained NeRFs and the fine-tuning after two kills give the reference's numbers
+    assert "[finetune_coarse] running" in res.stdout and "estimate" not in res.stdout
+    assert not (out / "experiment.json").exists()
+    # the NeRFs retrained after a kill and the networks fine-tuned after another are the reference's, bit for bit
+    for obj in (1, 11, 12):
+        a, b = (torch.load(d / "dataset" / "nerf" / f"obj_{obj:06d}" / "checkpoint.pt", map_location="cpu",
+                           weights_only=False)["model"] for d in (ref, out))
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), f"NeRF of object {obj}"
+    for net in ("coarse", "refiner"):
+        a, b = (torch.load(d / "runs" / f"finetune_{net}" / "checkpoint.pt", map_location="cpu",
+                           weights_only=False)["network"] for d in (ref, out))
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), f"fine-tuned {net}"
+
+
+def test_a_copied_experiment_folder_reads_its_own_files(reference, tmp_path):
+    """Step markers hold absolute paths; the report must not follow them back to the old folder."""
+    manifest, ref = reference
+    out = tmp_path / "copy"
+    shutil.copytree(ref, out)
+    (out / "experiment.json").unlink()
+    res = experiment(manifest, out)
+    assert res.returncode == 0 and res.stdout.count("up to date") == 9, res.stdout + res.stderr
     a = json.loads((ref / "experiment.json").read_text())
     b = json.loads((out / "experiment.json").read_text())
     assert a["tables"] == b["tables"]
-    # the copied folder reads its own results, not the reference's (paths in step markers are not used)
     assert [c["results"] for c in b["configurations"]] == [str(out / "results" / f"{s}.csv") for s in SLUGS]
 
 

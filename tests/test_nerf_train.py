@@ -52,27 +52,14 @@ def views(root, obj):
     return load_views(index, obj, "train", load_depth=False), load_views(index, obj, "test", load_depth=True)
 
 
-@pytest.fixture(scope="module")
-def smoke_trained(smoke_build):
-    """The glass beaker of smoke.yaml (24 train views, 32 px), trained for 150 steps."""
-    train, test = views(smoke_build, 1)
-    trainer = NerfTrainer(small_config(), train, test, device="cpu")
-    before = trainer.evaluate().mean_psnr
-    trainer.train(steps=150, progress=False)
-    after = trainer.evaluate()
-    print(f"\nsmoke beaker: test PSNR inside the mask {before:.2f} dB untrained -> {after.mean_psnr:.2f} dB "
-          f"after {trainer.step} steps ({trainer.train_seconds:.1f} s)")
-    return trainer, before, after.mean_psnr
-
-
-def test_training_raises_test_psnr(smoke_trained):
-    _, before, after = smoke_trained
+def test_training_raises_test_psnr(beaker64_trained):
+    _, before, after = beaker64_trained
     assert after >= before + PSNR_GAIN_DB, (before, after)
     assert after >= 15.0
 
 
-def test_checkpoint_reload_renders_the_same(smoke_trained, tmp_path):
-    trainer = smoke_trained[0]
+def test_checkpoint_reload_renders_the_same(beaker64_trained, tmp_path):
+    trainer = beaker64_trained[0]
     path = trainer.save(tmp_path / "ckpt.pt")
     model = load_model(path, device="cpu")
     t = trainer.test_views
@@ -102,12 +89,12 @@ def test_resume_continues_exactly(smoke_build, tmp_path):
         assert np.abs(ra[k] - rb[k]).max() <= 1e-6, k
 
 
-def test_occupancy_grid_skips_empty_space(smoke_trained):
+def test_occupancy_grid_skips_empty_space(beaker64_trained):
     """Samples evaluated per pixel with the occupancy grid and early termination, against a
     uniform sampler (every step through the crop box); the renders agree to SKIP_PSNR_MIN_DB.
     The reference render evaluates every step too, except in space the masks carved away
     (empty by definition: the field is never trained there)."""
-    trainer = smoke_trained[0]
+    trainer = beaker64_trained[0]
     model, t = trainer.model, trainer.test_views
     fast, reference = NerfRenderer(model), NerfRenderer(model, use_occupancy=False, early_stop=False)
     evaluated = reference_count = uniform_count = 0
@@ -187,11 +174,17 @@ def beaker64(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def beaker64_trained(beaker64):
+    """The 64 px glass beaker trained 100 steps: (trainer, test PSNR inside the mask before, after).
+    Measured here: +11.2 dB (11.7 -> 23.0), novel-view IoU >= 0.957 from 80 steps (0.94 at 60),
+    depth error < 2.2 % of the diagonal, 5.8x fewer samples than uniform."""
     train, test = views(beaker64, 1)
     trainer = NerfTrainer(small_config(), train, test, device="cpu")
-    # measured here: novel-view IoU >= 0.957 from 80 steps (0.94 at 60), depth error < 2.2 % of the diagonal
+    before = trainer.evaluate().mean_psnr
     trainer.train(steps=100, progress=False)
-    return trainer
+    after = trainer.evaluate().mean_psnr
+    print(f"\n64 px beaker: test PSNR inside the mask {before:.2f} dB untrained -> {after:.2f} dB "
+          f"after {trainer.step} steps ({trainer.train_seconds:.1f} s)")
+    return trainer, before, after
 
 
 NOVEL_CAMERAS = [  # (width, height, horizontal fov deg, elevation, azimuth, distance in crop diagonals)
@@ -202,7 +195,7 @@ NOVEL_CAMERAS = [  # (width, height, horizontal fov deg, elevation, azimuth, dis
 
 
 def test_novel_view_silhouette_and_depth(beaker64_trained):
-    trainer = beaker64_trained
+    trainer = beaker64_trained[0]
     views_ = trainer.views
     mesh = load_model_m(views_.model_path)
     diag = float(np.linalg.norm(views_.crop_box[1] - views_.crop_box[0]))
@@ -226,7 +219,7 @@ def test_novel_view_silhouette_and_depth(beaker64_trained):
 
 def test_training_views_keep_planar_depth(beaker64_trained):
     """Depth rendered at a test camera vs the capture's own planar depth inside the mask."""
-    trainer = beaker64_trained
+    trainer = beaker64_trained[0]
     t = trainer.test_views
     out = NerfRenderer(trainer.model)(t.K, invert_pose(t.T_obj_cam[0]), t.width, t.height)
     m = t.mask[0] & (out["alpha"] > 0.5)

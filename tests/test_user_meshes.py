@@ -46,6 +46,7 @@ def user_mesh_manifest(tmp: Path) -> Path:
         {"id": 3, "mesh": {"file": "sphere.ply", "unit": "m"}, "shader": "metal/chrome"},
         {"id": 4, "mesh": {"procedural": "hex_nut"}, "shader": "metal/polished_steel"},
     ])
+    data["render"] = {**data["render"], "denoise": False}  # masks, poses and warnings are under test, not the colour
     # Radii from 2 diameters: the object's bounding sphere then fills at most asin(1/4) = 14.5 deg of
     # the 20 deg half field of view, so a centred object never touches the border.
     data["capture"]["spheres"] = {"radii": [2.0, 2.4, 2.8], "unit": "diameter", "elevations_deg": [-40, 10, 60], "azimuths": 3}
