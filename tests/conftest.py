@@ -56,10 +56,10 @@ def one_torch_thread():
 
 
 @pytest.fixture(scope="session")
-def smoke_build(tmp_path_factory, worker_id) -> Path:
+def smoke_build(tmp_path_factory) -> Path:
     """manifests/smoke.yaml built once per test run, shared by the pytest-xdist workers (the first
     to ask builds it under a file lock; tests only read it, those that write copy it first)."""
-    if worker_id == "master":  # not under xdist
+    if not os.environ.get("PYTEST_XDIST_WORKER"):  # not under xdist
         return build(SMOKE, tmp_path_factory.mktemp("smoke") / "out")
     from filelock import FileLock
 
