@@ -137,9 +137,15 @@ def _pose_train(out: Path, dataset: Path, name: str, stage: StageSpec, net: str,
     return {"run": str(run_dir), "checkpoint": str(ckpt), "resumed": resume, "summary": summary}
 
 
+def config_outputs(out: Path, cfg_name: str) -> tuple[Path, Path]:
+    """(results CSV, viz folder) of a configuration: fixed paths inside the experiment folder."""
+    slug = config_slug(cfg_name)
+    return out / "results" / f"{slug}.csv", out / "viz" / slug
+
+
 def _estimate(out: Path, dataset: Path, cfg_name: str, renderer: str, coarse: str, refiner: str, exp: ExperimentSpec) -> dict:
     slug = config_slug(cfg_name)
-    csv, viz = out / "results" / f"{slug}.csv", out / "viz" / slug
+    csv, viz = config_outputs(out, cfg_name)
     shutil.rmtree(viz, ignore_errors=True)
     csv.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "nerfpose.cli", "pose", "estimate", "--dataset", str(dataset), "--split", exp.test_split,
@@ -298,8 +304,8 @@ def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int 
                           or (until == "estimate" and st.name == "estimate_nerf_finetuned")):
                 return {}
         # paths from this folder, not from the markers: a moved or copied experiment folder reads its own files
-        results = {c: str(out / "results" / f"{config_slug(c)}.csv") for c, _, _ in CONFIGURATIONS}
-        viz = {c: str(out / "viz" / config_slug(c)) if exp.overlay_images else None for c, _, _ in CONFIGURATIONS}
+        results = {c: str(config_outputs(out, c)[0]) for c, _, _ in CONFIGURATIONS}
+        viz = {c: str(config_outputs(out, c)[1]) if exp.overlay_images else None for c, _, _ in CONFIGURATIONS}
         # The tables are recomputed from the results CSVs every time (seconds): they are never
         # stale, and a changed evaluation reads the same estimates.
         tables = evaluate_configurations(out / "dataset", exp, results, shaders, out / "eval")
