@@ -105,3 +105,27 @@ def test_gradient_steps_lower_the_refiner_loss_on_a_fixed_batch():
     losses = _steps(net, lambda: refiner_loss(T_in_t, Kc, net(obs, ren).double(), T_gt_t, pts, None),
                     n=8, lr=1e-4)
     assert losses[-1] < 0.8 * losses[0]
+
+
+def test_refiner_xy_outputs_are_the_head_times_the_scale():
+    torch.manual_seed(5)
+    plain = PoseNetwork("refiner", "narrow").eval()
+    torch.nn.init.normal_(plain.head.weight, std=0.1)
+    torch.nn.init.normal_(plain.head.bias, std=0.1)
+    scaled = PoseNetwork.from_config({**plain.config, "xy_output_scale": 10.0}).eval()
+    scaled.load_state_dict(plain.state_dict())
+    obs, ren = batch(3, 3, seed=6)
+    with torch.no_grad():
+        a, b = plain(obs, ren), scaled(obs, ren)
+    assert torch.equal(b[:, :6], a[:, :6]) and torch.equal(b[:, 8], a[:, 8])
+    assert torch.allclose(b[:, 6:8], 10.0 * a[:, 6:8])
+    assert scaled.config["xy_output_scale"] == 10.0
+    # refiners saved before the scale existed have no key: they are rebuilt unscaled
+    old = {k: v for k, v in plain.config.items() if k != "xy_output_scale"}
+    assert PoseNetwork.from_config(old).xy_output_scale == 1.0
+    assert "xy_output_scale" not in PoseNetwork("coarse", "narrow").config
+    for bad in (0.0, -2.0, True, "10"):
+        with pytest.raises(ValueError, match="xy_output_scale"):
+            PoseNetwork("refiner", "narrow", xy_output_scale=bad)
+    with pytest.raises(ValueError, match="xy_output_scale"):
+        PoseNetwork("coarse", "narrow", xy_output_scale=10.0)

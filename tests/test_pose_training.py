@@ -195,3 +195,18 @@ def test_loss_scale_default_and_old_configs_resume_in_metres():
     with pytest.raises(PoseInputError, match="rotation-weight"):
         TrainConfig(rotation_weight=-1.0).validate()
     TrainConfig(loss_scale="balanced").validate()
+
+
+def test_xy_output_scale_default_and_old_configs_resume_unscaled():
+    from nerfpose.pose.errors import PoseInputError
+    from nerfpose.pose.training import new_network
+
+    assert new_network(TrainConfig(crop_size=(64, 48))).xy_output_scale == 10.0  # crop width / 6.4
+    assert new_network(TrainConfig(crop_size=(320, 240))).xy_output_scale == 50.0
+    assert new_network(TrainConfig(crop_size=(64, 48), xy_output_scale=3.0)).xy_output_scale == 3.0
+    assert new_network(TrainConfig(stage="coarse")).xy_output_scale == 1.0
+    old = TrainConfig().to_dict()
+    del old["xy_output_scale"]  # a run written before the option existed had an unscaled head
+    assert new_network(TrainConfig.from_dict(old)).xy_output_scale == 1.0
+    with pytest.raises(PoseInputError, match="xy-output-scale"):
+        TrainConfig(xy_output_scale=0.0).validate()

@@ -73,6 +73,9 @@ def add_train_parser(verbs) -> None:
                    "the object's diameter, translation in the mean diameter of the split's objects) or in metres (MegaPose)")
     p.add_argument("--rotation-weight", type=float, default=None,
                    help="refiner: weight of the loss's rotation part, xy and depth weigh 1 (default 1)")
+    p.add_argument("--xy-output-scale", type=float, default=None,
+                   help="refiner from scratch: crop pixels per unit of the network's raw image-plane outputs "
+                   "(default crop width / 6.4, i.e. 10 at 64 px; 1 is the unscaled head of runs before it existed)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -94,7 +97,7 @@ def train_config_from_args(args):
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
-                 "rotation_weight": args.rotation_weight,
+                 "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,
                  "crop_size": tuple(args.crop) if args.crop else None}
     for k, v in overrides.items():
         if v is not None:
@@ -146,6 +149,10 @@ def prepare_training(args):
         if args.backbone is not None and args.backbone != init_backbone:
             raise PoseInputError(f"--init {args.init}: a {init_backbone} network, --backbone says {args.backbone}")
         cfg.backbone = init_backbone
+        init_scale = getattr(init.network, "xy_output_scale", 1.0)
+        if cfg.stage == "refiner" and args.xy_output_scale is not None and args.xy_output_scale != init_scale:
+            raise PoseInputError(f"--init {args.init}: its xy output scale is {init_scale:g}, "
+                                 f"--xy-output-scale says {args.xy_output_scale:g}")
         network = init.network.train()
     samples = PoseObjectSamples(cfg.dataset, split=cfg.split, min_visib_fract=cfg.min_visib_fract,
                                 min_box_px=cfg.min_box_px, n_points=cfg.n_points, scene_ids=cfg.scene_ids,

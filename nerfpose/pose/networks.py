@@ -9,6 +9,14 @@ weights (none can be downloaded here): everything is trained from scratch.
 
 Backbones: ``resnet34`` (MegaPose's, default), ``resnet18``, and ``narrow`` for the CPU: the
 resnet18 layout (BasicBlocks, [2, 2, 2, 2]) at half the widths (32-64-128-256).
+
+The refiner's image-plane outputs are the linear head's two numbers times ``xy_output_scale``
+(crop pixels per unit). Why: the update's targets differ in size by two orders (6D rotation
+entries ~0.3, log depth ratio ~0.05, image-plane shift 2-30 crop pixels at 64 x 48), and Adam
+moves every weight by about the learning rate per step, so at scale 1 the xy weights need
+tens of times longer to reach their size while the zero-initialised head passes the backbone
+almost no gradient. A scale proportional to the crop width keeps the raw targets the same at
+any crop size (``default_xy_output_scale``).
 """
 
 from __future__ import annotations
@@ -20,6 +28,11 @@ from torchvision.models.resnet import BasicBlock, ResNet
 
 HEAD_OUTPUTS = {"coarse": 1, "refiner": 9}
 BACKBONES = ("resnet34", "resnet18", "narrow")
+
+
+def default_xy_output_scale(crop_width: int) -> float:
+    """Crop pixels per unit of the refiner's raw xy outputs: crop width / 6.4 (10 at 64 px)."""
+    return float(crop_width) / 6.4
 
 
 class NarrowResNet(ResNet):
@@ -55,7 +68,8 @@ def _make_backbone(name: str) -> ResNet:
 class PoseNetwork(nn.Module):
     """forward(observed (B, 3, h, w), rendered (B, C, h, w)) -> (B,) logits or (B, 9)."""
 
-    def __init__(self, head: str, backbone: str = "resnet34", render_channels: int = 3) -> None:
+    def __init__(self, head: str, backbone: str = "resnet34", render_channels: int = 3,
+                 xy_output_scale: float = 1.0) -> None:
         super().__init__()
         if head not in HEAD_OUTPUTS:
             raise ValueError(f"head: expected one of {sorted(HEAD_OUTPUTS)}, got {head!r}")
@@ -63,7 +77,12 @@ class PoseNetwork(nn.Module):
             raise ValueError(f"backbone: expected one of {list(BACKBONES)}, got {backbone!r}")
         if not isinstance(render_channels, int) or isinstance(render_channels, bool) or render_channels < 1:
             raise ValueError(f"render_channels: expected a positive integer, got {render_channels!r}")
+        if isinstance(xy_output_scale, bool) or not isinstance(xy_output_scale, (int, float)) or not xy_output_scale > 0:
+            raise ValueError(f"xy_output_scale: expected a positive number, got {xy_output_scale!r}")
+        if head != "refiner" and xy_output_scale != 1.0:
+            raise ValueError(f"xy_output_scale: only the refiner has xy outputs (head {head!r}, got {xy_output_scale!r})")
         self.head_kind, self.backbone_name, self.render_channels = head, backbone, render_channels
+        self.xy_output_scale = float(xy_output_scale)
 
         net = _make_backbone(backbone)
         old = net.conv1
@@ -82,12 +101,15 @@ class PoseNetwork(nn.Module):
     @property
     def config(self) -> dict:
         """Constructor arguments; ``PoseNetwork(**config)`` rebuilds the architecture."""
-        return {"head": self.head_kind, "backbone": self.backbone_name,
-                "render_channels": self.render_channels}
+        cfg = {"head": self.head_kind, "backbone": self.backbone_name, "render_channels": self.render_channels}
+        if self.head_kind == "refiner":
+            cfg["xy_output_scale"] = self.xy_output_scale
+        return cfg
 
     @classmethod
     def from_config(cls, config: dict) -> "PoseNetwork":
-        unknown = sorted(set(config) - {"head", "backbone", "render_channels"})
+        # refiners saved before xy_output_scale existed had scale 1 (the constructor's default)
+        unknown = sorted(set(config) - {"head", "backbone", "render_channels", "xy_output_scale"})
         if unknown:
             raise ValueError(f"network config: unknown key {unknown[0]!r}")
         return cls(**config)
@@ -101,4 +123,8 @@ class PoseNetwork(nn.Module):
             raise ValueError(f"observed {tuple(observed.shape)} and rendered {tuple(rendered.shape)}: "
                              "expected the same batch size and crop size")
         out = self.head(self.backbone(torch.cat([observed, rendered], dim=1)))
-        return out[:, 0] if self.head_kind == "coarse" else out
+        if self.head_kind == "coarse":
+            return out[:, 0]
+        if self.xy_output_scale != 1.0:
+            out = torch.cat([out[:, :6], out[:, 6:8] * self.xy_output_scale, out[:, 8:]], dim=1)
+        return out

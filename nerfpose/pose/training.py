@@ -54,7 +54,7 @@ from .crops import crop_cameras, crop_images, project_boxes
 from .errors import PoseInputError
 from .hypotheses import coarse_rotations, initial_poses
 from .losses import coarse_loss, refiner_loss, symmetric_point_distance
-from .networks import BACKBONES, PoseNetwork
+from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
 from .samples import ObjectSample, PoseObjectSamples
 from .update import apply_refiner_update
 
@@ -100,6 +100,8 @@ class TrainConfig:
                                                 # of the split's objects (translation errors count in length, as
                                                 # the benchmark's cm); metres: MegaPose's
     rotation_weight: float = 1.0                # weight of the loss's rotation part (xy and depth: 1)
+    xy_output_scale: float | None = None        # a new refiner's crop pixels per raw xy output (networks.py);
+                                                # None: crop width / 6.4 (10 at 64 px); 1 before it existed
     # coarse
     n_hypotheses: int = 5
     positive_rot_noise_deg: float = 10.0
@@ -142,6 +144,8 @@ class TrainConfig:
             raise PoseInputError(f"loss_scale {self.loss_scale!r}: expected one of {LOSS_SCALES}")
         if not self.rotation_weight > 0:
             raise PoseInputError(f"--rotation-weight {self.rotation_weight}: expected > 0")
+        if self.xy_output_scale is not None and not self.xy_output_scale > 0:
+            raise PoseInputError(f"--xy-output-scale {self.xy_output_scale}: expected > 0")
         if self.n_hypotheses < 2:
             raise PoseInputError(f"n_hypotheses {self.n_hypotheses}: expected >= 2 (one positive, negatives)")
 
@@ -155,6 +159,7 @@ class TrainConfig:
         d = dict(d)
         # runs saved before loss_scale existed were trained in metres: resume them as they were
         d.setdefault("loss_scale", "metres")
+        d.setdefault("xy_output_scale", 1.0)  # and their refiners had unscaled xy outputs
         aug = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in (d.pop("augmentation", None) or {}).items()})
         names = {f.name for f in dataclasses.fields(cls)}
         kw = {k: v for k, v in d.items() if k in names}
@@ -318,7 +323,9 @@ class PoseTrainer:
         if cfg.threads:
             torch.set_num_threads(int(cfg.threads))
         torch.manual_seed(cfg.seed)  # the network's initial weights
-        self.network = (network or PoseNetwork(cfg.stage, cfg.backbone, render_channels=3)).to(self.device)
+        self.network = (network or new_network(cfg)).to(self.device)
+        if cfg.stage == "refiner":  # record the scale in use (an --init network brings its own)
+            cfg.xy_output_scale = self.network.xy_output_scale
         self.init_from = init_from
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=cfg.lr)
         self.rng = np.random.default_rng(cfg.seed)
@@ -590,6 +597,14 @@ class PoseTrainer:
         self.perm = st["perm"].numpy().copy()
         self.elapsed = float(st["elapsed"])
         self.step = int(payload["step"])
+
+
+def new_network(cfg: TrainConfig) -> PoseNetwork:
+    """The untrained network of ``cfg.stage`` (a refiner with its xy output scale)."""
+    if cfg.stage != "refiner":
+        return PoseNetwork(cfg.stage, cfg.backbone, render_channels=3)
+    scale = cfg.xy_output_scale if cfg.xy_output_scale is not None else default_xy_output_scale(cfg.crop_size[0])
+    return PoseNetwork(cfg.stage, cfg.backbone, render_channels=3, xy_output_scale=scale)
 
 
 def init_network(path: str | Path, stage: str) -> PoseNetwork:
