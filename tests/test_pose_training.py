@@ -146,13 +146,14 @@ def test_cli_resume_and_init(data, tmp_path):
         assert torch.equal(v, payload["network"][k]), k
 
 
-@pytest.mark.parametrize("case", ["split", "renderer", "stage", "init_stage", "init_file", "existing_run"])
+@pytest.mark.parametrize("case", ["split", "renderer", "stage", "init_stage", "init_file", "init_scale", "existing_run"])
 def test_bad_input_exits_2_naming_it(data, tmp_path, capsys, case):
     root, _, _ = data
     out = tmp_path / "run"
     args = {"--dataset": str(root), "--stage": "refiner", "--renderer": "mesh", "--out": str(out), "--steps": "1"}
     expect = {"split": "val/", "renderer": "--renderer 'phong'", "stage": "--stage 'detector'",
-              "init_stage": "expected a refiner checkpoint", "init_file": "not-a-ckpt.pt", "existing_run": "--resume"}[case]
+              "init_stage": "expected a refiner checkpoint", "init_file": "not-a-ckpt.pt",
+              "init_scale": "--xy-output-scale says 2", "existing_run": "--resume"}[case]
     extra = ["--backbone", "narrow", "--crop", "32", "24", "--quiet"]
     if case == "split":
         args["--split"] = "val"
@@ -165,6 +166,12 @@ def test_bad_input_exits_2_naming_it(data, tmp_path, capsys, case):
         assert main(["pose", "train", "--dataset", str(root), "--stage", "coarse", "--renderer", "mesh", "--out",
                      str(coarse), "--steps", "0", *extra]) == 0
         args["--init"] = str(coarse)
+    elif case == "init_scale":  # a refiner at the default scale (5 at 32 px), fine-tuned asking for another
+        earlier = tmp_path / "earlier"
+        assert main(["pose", "train", "--dataset", str(root), "--stage", "refiner", "--renderer", "mesh", "--out",
+                     str(earlier), "--steps", "0", *extra]) == 0
+        args["--init"] = str(earlier)
+        args["--xy-output-scale"] = "2"
     elif case == "init_file":
         bad = tmp_path / "not-a-ckpt.pt"
         bad.write_bytes(b"not a checkpoint")

@@ -149,7 +149,7 @@ def prepare_training(args):
         if args.backbone is not None and args.backbone != init_backbone:
             raise PoseInputError(f"--init {args.init}: a {init_backbone} network, --backbone says {args.backbone}")
         cfg.backbone = init_backbone
-        init_scale = getattr(init.network, "xy_output_scale", 1.0)
+        init_scale = init.network.xy_output_scale
         if cfg.stage == "refiner" and args.xy_output_scale is not None and args.xy_output_scale != init_scale:
             raise PoseInputError(f"--init {args.init}: its xy output scale is {init_scale:g}, "
                                  f"--xy-output-scale says {args.xy_output_scale:g}")

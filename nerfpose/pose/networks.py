@@ -13,9 +13,9 @@ resnet18 layout (BasicBlocks, [2, 2, 2, 2]) at half the widths (32-64-128-256).
 The refiner's image-plane outputs are the linear head's two numbers times ``xy_output_scale``
 (crop pixels per unit). Why: the update's targets differ in size by two orders (6D rotation
 entries ~0.3, log depth ratio ~0.05, image-plane shift 2-30 crop pixels at 64 x 48), and Adam
-moves every weight by about the learning rate per step, so at scale 1 the xy weights need
-tens of times longer to reach their size while the zero-initialised head passes the backbone
-almost no gradient. A scale proportional to the crop width keeps the raw targets the same at
+moves every weight by about the learning rate per step, so at scale 1 the xy weights take
+longer to reach their size while the zero-initialised head passes the backbone little
+gradient (measured: translation learnt earlier, pose README). A scale proportional to the crop width keeps the raw targets the same at
 any crop size (``default_xy_output_scale``).
 """
 
