@@ -304,8 +304,9 @@ def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int 
                           or (until == "estimate" and st.name == "estimate_nerf_finetuned")):
                 return {}
         # paths from this folder, not from the markers: a moved or copied experiment folder reads its own files
-        results = {c: str(config_outputs(out, c)[0]) for c, _, _ in CONFIGURATIONS}
-        viz = {c: str(config_outputs(out, c)[1]) if exp.overlay_images else None for c, _, _ in CONFIGURATIONS}
+        outputs = {c: config_outputs(out, c) for c, _, _ in CONFIGURATIONS}
+        results = {c: str(csv) for c, (csv, _) in outputs.items()}
+        viz = {c: str(v) if exp.overlay_images else None for c, (_, v) in outputs.items()}
         # The tables are recomputed from the results CSVs every time (seconds): they are never
         # stale, and a changed evaluation reads the same estimates.
         tables = evaluate_configurations(out / "dataset", exp, results, shaders, out / "eval")
