@@ -217,3 +217,40 @@ def test_xy_output_scale_default_and_old_configs_resume_unscaled():
     assert new_network(TrainConfig.from_dict(old)).xy_output_scale == 1.0
     with pytest.raises(PoseInputError, match="xy-output-scale"):
         TrainConfig(xy_output_scale=0.0).validate()
+
+
+def test_lr_decay_steps_schedule():
+    from nerfpose.pose.errors import PoseInputError
+    from nerfpose.pose.training import scheduled_lr
+
+    cfg = TrainConfig(lr=1e-3, warmup_steps=4, lr_decay_steps=[10, 20], lr_decay=0.5)
+    got = [scheduled_lr(cfg, s) for s in (0, 3, 9, 10, 19, 20, 500)]
+    assert np.allclose(got, [2.5e-4, 1e-3, 1e-3, 5e-4, 5e-4, 2.5e-4, 2.5e-4]), got
+    assert scheduled_lr(TrainConfig(lr=1e-3, warmup_steps=1), 10 ** 6) == 1e-3  # no steps: constant
+    old = TrainConfig().to_dict()
+    del old["lr_decay_steps"], old["lr_decay"]  # a run written before the options existed
+    assert TrainConfig.from_dict(old).lr_decay_steps == []
+    for bad, name in (({"lr_decay_steps": [20, 10]}, "--lr-decay-steps 20 10"), ({"lr_decay_steps": [0]}, "--lr-decay-steps 0"),
+                      ({"lr_decay": 0.0}, "--lr-decay 0.0"), ({"lr_decay": 2.0}, "--lr-decay 2.0")):
+        with pytest.raises(PoseInputError, match=name):
+            TrainConfig(**bad).validate()
+
+
+def test_resume_can_add_a_decay_step_after_its_checkpoint(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--stage", "refiner", "--renderer", "mesh", "--backbone",
+              "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--warmup-steps", "1", "--quiet"]
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    assert main(common + ["--steps", "4", "--lr-decay-steps", "3", "--lr-decay", "0.5", "--out", str(whole)]) == 0
+    assert main(common + ["--steps", "2", "--out", str(split)]) == 0
+    assert main(common + ["--steps", "4", "--lr-decay-steps", "3", "--lr-decay", "0.5", "--out", str(split),
+                          "--resume"]) == 0
+    a, b = read_pose_payload(whole), read_pose_payload(split)
+    assert b["train_config"]["lr_decay_steps"] == [3] and b["train_config"]["lr_decay"] == 0.5
+    for k, v in a["network"].items():
+        assert torch.equal(v, b["network"][k]), k  # the same run as the one scheduled from the start
+    capsys.readouterr()
+    assert main(common + ["--steps", "6", "--lr-decay-steps", "2", "--out", str(split), "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "at step 4" in err and "only steps after 4" in err, err
+    assert read_pose_payload(split)["step"] == 4  # nothing written

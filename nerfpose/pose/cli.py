@@ -59,6 +59,10 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="object samples per step (default 16)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate after warm-up (default 1e-4)")
     p.add_argument("--warmup-steps", type=int, default=None, help="linear warm-up steps (default 100)")
+    p.add_argument("--lr-decay-steps", type=int, nargs="+", default=None, metavar="STEP",
+                   help="multiply the learning rate by --lr-decay from each of these steps on (default: none). "
+                   "With --resume, steps after the checkpoint's may be added or changed")
+    p.add_argument("--lr-decay", type=float, default=None, help="factor at each --lr-decay-steps step (default 0.1)")
     p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     p.add_argument("--device", default=None, help="auto | cpu | cuda[:N] (default auto)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -95,6 +99,7 @@ def train_config_from_args(args):
                       nerf_root=args.nerf_root, scene_ids=args.scenes)
     overrides = {"backbone": args.backbone, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
+                 "lr_decay_steps": args.lr_decay_steps, "lr_decay": args.lr_decay,
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
                  "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,
@@ -107,6 +112,21 @@ def train_config_from_args(args):
     if args.steps is not None or args.minutes is not None:
         cfg.steps, cfg.minutes = args.steps, args.minutes
     return cfg
+
+
+def _reschedule(cfg, step: int, decay_steps, decay) -> None:
+    """A resumed run's learning-rate schedule with new milestones after ``step`` (its past stays
+    what it was, so the run is still one run: a plateau found late can still be followed by a drop)."""
+    from .errors import PoseInputError
+
+    new_steps = list(cfg.lr_decay_steps if decay_steps is None else decay_steps)
+    new_decay = cfg.lr_decay if decay is None else decay
+    past = [s for s in cfg.lr_decay_steps if s <= step]
+    if [s for s in new_steps if s <= step] != past or (past and new_decay != cfg.lr_decay):
+        saved = " ".join(map(str, cfg.lr_decay_steps)) or "none"
+        raise PoseInputError(f"--resume: the checkpoint is at step {step} and its lr decay steps are {saved} "
+                             f"(factor {cfg.lr_decay:g}): only steps after {step} can be added or changed")
+    cfg.lr_decay_steps, cfg.lr_decay = new_steps, new_decay
 
 
 def prepare_training(args):
@@ -134,6 +154,8 @@ def prepare_training(args):
             cfg.device = args.device
         if args.threads is not None:
             cfg.threads = args.threads
+        if args.lr_decay_steps is not None or args.lr_decay is not None:
+            _reschedule(cfg, saved["step"], args.lr_decay_steps, args.lr_decay)
     else:
         if ckpt.exists():
             raise PoseInputError(f"--out {run}: already holds {CHECKPOINT_NAME} (pass --resume to continue it, or another --out)")

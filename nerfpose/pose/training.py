@@ -19,7 +19,8 @@ images (``augment``), and:
   sample's visible box (``hypotheses.initial_poses``), the crop camera comes from that box, so the
   network sees what it sees at inference. Loss: binary cross-entropy.
 
-Adam, lr 1e-4 with a linear warm-up over ``warmup_steps``. Renders of one object in a batch go
+Adam, lr 1e-4 with a linear warm-up over ``warmup_steps``, times ``lr_decay`` from each step of
+``lr_decay_steps`` on (none by default; pose README: a lower learning rate after a plateau). Renders of one object in a batch go
 to its renderer in one ``render_batch`` call. A render cache keyed by (object, pose, crop camera)
 serves repeated coarse negatives (the same sample, hypothesis and box give the same render every
 epoch); refiner inputs are freshly perturbed every time and never repeat, so it is off there.
@@ -82,6 +83,8 @@ class TrainConfig:
     batch_size: int = 16
     lr: float = 1e-4
     warmup_steps: int = 100                     # linear warm-up from lr / warmup_steps to lr
+    lr_decay_steps: list[int] = field(default_factory=list)  # lr times lr_decay from each of these steps
+    lr_decay: float = 0.1                       # (CosyPose's step decay); no steps: a constant lr
     steps: int | None = 1000
     minutes: float | None = None                # wall-clock budget instead of (or as well as) steps
     seed: int = 0
@@ -146,6 +149,11 @@ class TrainConfig:
             raise PoseInputError(f"--rotation-weight {self.rotation_weight}: expected > 0")
         if self.xy_output_scale is not None and not self.xy_output_scale > 0:
             raise PoseInputError(f"--xy-output-scale {self.xy_output_scale}: expected > 0")
+        if any(int(s) != s or s < 1 for s in self.lr_decay_steps) or list(self.lr_decay_steps) != sorted(set(self.lr_decay_steps)):
+            raise PoseInputError(f"--lr-decay-steps {' '.join(map(str, self.lr_decay_steps))}: "
+                                 "expected increasing step numbers >= 1")
+        if not 0.0 < self.lr_decay <= 1.0:
+            raise PoseInputError(f"--lr-decay {self.lr_decay}: expected a factor in (0, 1]")
         if self.n_hypotheses < 2:
             raise PoseInputError(f"n_hypotheses {self.n_hypotheses}: expected >= 2 (one positive, negatives)")
 
@@ -180,6 +188,13 @@ def euler_xyz_matrices(angles_rad: np.ndarray) -> np.ndarray:
     Rz = np.stack([np.cos(c), -np.sin(c), zero, np.sin(c), np.cos(c), zero, zero, zero, one], -1).reshape(-1, 3, 3)
     # 'sxyz' static axes: x first, then y, then z -> R = Rz Ry Rx
     return Rz @ Ry @ Rx
+
+
+def scheduled_lr(cfg: TrainConfig, step: int) -> float:
+    """Learning rate of step ``step`` (0-based): linear warm-up to ``cfg.lr``, then times
+    ``cfg.lr_decay`` once for every step of ``cfg.lr_decay_steps`` reached."""
+    drops = sum(1 for s in cfg.lr_decay_steps if step >= s)
+    return cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup_steps)) * cfg.lr_decay ** drops
 
 
 def perturb_poses(T: np.ndarray, rng: np.random.Generator, rot_deg: float, xy_m: float, depth_ratio: float) -> np.ndarray:
@@ -368,7 +383,7 @@ class PoseTrainer:
         return out
 
     def lr_at(self, step: int) -> float:
-        return self.cfg.lr * min(1.0, (step + 1) / max(1, self.cfg.warmup_steps))
+        return scheduled_lr(self.cfg, step)
 
     # inputs -----------------------------------------------------------------------------------
     def batch_inputs(self, idx: list[int], augment: bool, n_synthetic: int = 0) -> dict:
