@@ -20,10 +20,11 @@ images (``augment``), and:
   network sees what it sees at inference. Loss: binary cross-entropy.
 
 Adam, lr 1e-4 with a linear warm-up over ``warmup_steps``, times ``lr_decay`` from each step of
-``lr_decay_steps`` on (none by default; pose README: a lower learning rate after a plateau). Renders of one object in a batch go
-to its renderer in one ``render_batch`` call. A render cache keyed by (object, pose, crop camera)
-serves repeated coarse negatives (the same sample, hypothesis and box give the same render every
-epoch); refiner inputs are freshly perturbed every time and never repeat, so it is off there.
+``lr_decay_steps`` on (none by default; pose README: a lower learning rate after a plateau).
+Renders of one object in a batch go to its renderer in one ``render_batch`` call. A render cache
+keyed by (object, pose, crop camera) serves repeated coarse negatives (the same sample,
+hypothesis and box give the same render every epoch); refiner inputs are freshly perturbed
+every time and never repeat, so it is off there.
 
 Training data (``source``): ``scenes`` — the split's object instances; ``synthetic`` — samples
 made on the fly (``synthetic.SyntheticSamples``: a random object at a random pose in the dataset's
