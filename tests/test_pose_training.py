@@ -242,7 +242,7 @@ def test_resume_can_add_a_decay_step_after_its_checkpoint(data, tmp_path, capsys
               "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--warmup-steps", "1", "--quiet"]
     whole, split = tmp_path / "whole", tmp_path / "split"
     assert main(common + ["--steps", "4", "--lr-decay-steps", "3", "--lr-decay", "0.5", "--out", str(whole)]) == 0
-    assert main(common + ["--steps", "2", "--out", str(split)]) == 0
+    assert main(common + ["--steps", "3", "--out", str(split)]) == 0  # the decay step is its next one
     assert main(common + ["--steps", "4", "--lr-decay-steps", "3", "--lr-decay", "0.5", "--out", str(split),
                           "--resume"]) == 0
     a, b = read_pose_payload(whole), read_pose_payload(split)
@@ -252,5 +252,5 @@ def test_resume_can_add_a_decay_step_after_its_checkpoint(data, tmp_path, capsys
     capsys.readouterr()
     assert main(common + ["--steps", "6", "--lr-decay-steps", "2", "--out", str(split), "--resume"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "at step 4" in err and "only steps after 4" in err, err
+    assert len(err.splitlines()) == 1 and "at step 4" in err and "only steps from 4 on" in err, err
     assert read_pose_payload(split)["step"] == 4  # nothing written

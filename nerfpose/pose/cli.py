@@ -61,7 +61,7 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--warmup-steps", type=int, default=None, help="linear warm-up steps (default 100)")
     p.add_argument("--lr-decay-steps", type=int, nargs="+", default=None, metavar="STEP",
                    help="multiply the learning rate by --lr-decay from each of these steps on (default: none). "
-                   "With --resume, steps after the checkpoint's may be added or changed")
+                   "With --resume, steps from the checkpoint's on may be added or changed")
     p.add_argument("--lr-decay", type=float, default=None, help="factor at each --lr-decay-steps step (default 0.1)")
     p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     p.add_argument("--device", default=None, help="auto | cpu | cuda[:N] (default auto)")
@@ -115,17 +115,18 @@ def train_config_from_args(args):
 
 
 def _reschedule(cfg, step: int, decay_steps, decay) -> None:
-    """A resumed run's learning-rate schedule with new milestones after ``step`` (its past stays
-    what it was, so the run is still one run: a plateau found late can still be followed by a drop)."""
+    """A resumed run's learning-rate schedule with new milestones from ``step`` (the next step to
+    run) on; its past stays what it was, so the run is still one run: a plateau found late can
+    still be followed by a drop."""
     from .errors import PoseInputError
 
     new_steps = list(cfg.lr_decay_steps if decay_steps is None else decay_steps)
     new_decay = cfg.lr_decay if decay is None else decay
-    past = [s for s in cfg.lr_decay_steps if s <= step]
-    if [s for s in new_steps if s <= step] != past or (past and new_decay != cfg.lr_decay):
+    past = [s for s in cfg.lr_decay_steps if s < step]
+    if [s for s in new_steps if s < step] != past or (past and new_decay != cfg.lr_decay):
         saved = " ".join(map(str, cfg.lr_decay_steps)) or "none"
         raise PoseInputError(f"--resume: the checkpoint is at step {step} and its lr decay steps are {saved} "
-                             f"(factor {cfg.lr_decay:g}): only steps after {step} can be added or changed")
+                             f"(factor {cfg.lr_decay:g}): only steps from {step} on can be added or changed")
     cfg.lr_decay_steps, cfg.lr_decay = new_steps, new_decay
 
 
