@@ -40,7 +40,7 @@ render:
 scenes:                       # physics-dropped BOP scenes, one section per split; seeds keyed by the split name
   - &train_pbr
     split: train_pbr          # the fine-tuning scenes, BOP layout in train_pbr/
-    count: 150                # 600 images: with 30 (120) the refiner learnt the training images, not the task
+    count: 600                # 2400 images: with 30 (120) the refiner learnt the training images, not the task
     scenes_per_job: 3         # one Blender process per 3 scenes
     objects_per_scene: [2, 4] # distinct objects per scene, drawn per scene from the seed
     size_groups: auto         # objects more than size_ratio apart in diameter never share a scene:
