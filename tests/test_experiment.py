@@ -42,7 +42,7 @@ def tiny_experiment() -> dict:
                    # one test image, one glass and one metal target: the estimates dominate this file's time
                    {**section, "split": "test", "objects": [11, 12], "objects_per_scene": [2, 2], "views_per_scene": 1}],
         "experiment": {"pretrain": {"split": "pretrain", "renderer": "mesh", "coarse_steps": 2, "refiner_steps": 2,
-                                    "source": "mixed"},
+                                    "source": "mixed", "lr_decay_at": [0.5]},
                        "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1,
                                     "loss_scale": "balanced", "rotation_weight": 2.0},
                        "nerf": {"steps": 2}, "pose": {"backbone": "narrow", "crop": [32, 24], "batch_size": 2, "iterations": 1},
@@ -128,6 +128,11 @@ def test_every_artefact_exists_and_every_cell_is_computed_from_the_results(refer
     assert refiner["train_config"]["loss_scale"] == "balanced" and refiner["train_config"]["rotation_weight"] == 2.0
     pre = torch.load(out / "runs" / "pretrain_refiner" / "checkpoint.pt", map_location="cpu", weights_only=False)
     assert pre["train_config"]["loss_scale"] == "diameter" and pre["train_config"]["rotation_weight"] == 1.0
+    # the stage's lr decay reaches both of its networks, as steps of each one's own step count
+    for net in ("coarse", "refiner"):
+        cfg = torch.load(out / "runs" / f"pretrain_{net}" / "checkpoint.pt", map_location="cpu", weights_only=False)["train_config"]
+        assert cfg["lr_decay_steps"] == [1] and cfg["lr_decay"] == 0.1
+    assert refiner["train_config"]["lr_decay_steps"] == []
 
 
 def _wait_for(cond, proc, timeout=300.0, what=""):
@@ -222,12 +227,20 @@ def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp
     data["experiment"]["finetune"]["loss_scale"] = "pixels"
     res = experiment(write_manifest(tmp_path / "e.yaml", data), tmp_path / "e")
     assert res.returncode == 2 and "experiment.finetune.loss_scale" in res.stderr and "'pixels'" in res.stderr
-    assert not any((tmp_path / d).exists() for d in ("a", "b", "c", "d", "e"))
+    data = tiny_experiment()
+    data["experiment"]["finetune"]["lr_decay_at"] = [0.8, 1.5]
+    res = experiment(write_manifest(tmp_path / "f.yaml", data), tmp_path / "f")
+    assert res.returncode == 2 and "experiment.finetune.lr_decay_at" in res.stderr and "(0, 1)" in res.stderr
+    data = tiny_experiment()
+    data["experiment"]["finetune"]["lr_decay_at"] = [0.3, 0.6]  # both round to step 1 of 1
+    res = experiment(write_manifest(tmp_path / "g.yaml", data), tmp_path / "g")
+    assert res.returncode == 2 and "experiment.finetune.lr_decay_at" in res.stderr and "coarse_steps 1" in res.stderr
+    assert not any((tmp_path / d).exists() for d in ("a", "b", "c", "d", "e", "f", "g"))
 
 
 def test_stage_keys_leave_unset_loss_fields_out():
-    """Experiments written before loss_scale / rotation_weight existed keep their step keys; the
-    coarse network's key ignores the refiner's loss settings."""
+    """Experiments written before loss_scale / rotation_weight / lr_decay_at existed keep their step
+    keys; the coarse network's key ignores the refiner's loss settings."""
     from nerfpose.experiment.config import StageSpec
 
     old_fields = {"split", "renderer", "coarse_steps", "refiner_steps", "source", "synthetic_fraction"}
@@ -236,6 +249,10 @@ def test_stage_keys_leave_unset_loss_fields_out():
     tuned = StageSpec("train_pbr", "nerf", 100, 100, loss_scale="balanced", rotation_weight=3.0)
     assert tuned.key_inputs("coarse") == plain.key_inputs("coarse")
     assert tuned.key_inputs("refiner") == {**plain.key_inputs("refiner"), "loss_scale": "balanced", "rotation_weight": 3.0}
+    decayed = StageSpec("train_pbr", "nerf", 100, 40, lr_decay_at=(0.75,))
+    for net in ("coarse", "refiner"):
+        assert decayed.key_inputs(net) == {**plain.key_inputs(net), "refiner_steps": 40, "lr_decay_at": (0.75,), "lr_decay": 0.1}
+    assert decayed.decay_steps("coarse") == [75] and decayed.decay_steps("refiner") == [30]
 
 
 def test_dry_run_lists_done_steps_and_estimates_the_rest(reference, tmp_path, capsys):

@@ -33,6 +33,10 @@ class StageSpec:
     # Unset fields stay out of the step keys, so experiments written before they existed keep theirs.
     loss_scale: str | None = None
     rotation_weight: float | None = field(default=None, metadata={"gt": 0.0})
+    # the learning rate times lr_decay from these fractions of each network's steps on (`pose train
+    # --lr-decay-steps`; pose README: a drop by 10 after the plateau); None: a constant rate
+    lr_decay_at: tuple[float, ...] | None = None
+    lr_decay: float = field(default=0.1, metadata={"gt": 0.0, "le": 1.0})
 
     def check(self, path: str) -> None:
         if self.renderer not in ("mesh", "nerf"):
@@ -42,12 +46,30 @@ class StageSpec:
         if self.loss_scale not in (None, "diameter", "balanced", "metres"):
             raise SchemaError(f"{path}.loss_scale",
                               f"expected 'diameter', 'balanced' or 'metres', got {self.loss_scale!r}")
+        if self.lr_decay_at is not None:
+            at = list(self.lr_decay_at)
+            if not at or any(not 0.0 < f < 1.0 for f in at) or at != sorted(set(at)):
+                raise SchemaError(f"{path}.lr_decay_at",
+                                  f"expected increasing fractions of the steps in (0, 1), got {at}")
+            for net in ("coarse", "refiner"):
+                steps = self.decay_steps(net)
+                if len(steps) != len(at):
+                    raise SchemaError(f"{path}.lr_decay_at", f"{at} of {net}_steps {getattr(self, net + '_steps')} "
+                                      f"gives the steps {steps}: expected one distinct step per fraction")
+
+    def decay_steps(self, net: str) -> list[int]:
+        """The steps from which ``net``'s learning rate drops (`pose train --lr-decay-steps`)."""
+        steps = self.coarse_steps if net == "coarse" else self.refiner_steps
+        return sorted({max(1, round(f * steps)) for f in self.lr_decay_at or ()})
 
     def key_inputs(self, net: str) -> dict:
         """What identifies this stage's training of ``net`` (coarse | refiner) in a step key: the
-        refiner-only loss fields are left out when unset, and always for the coarse network."""
-        return {k: v for k, v in self.__dict__.items()
-                if not (k in ("loss_scale", "rotation_weight") and (v is None or net != "refiner"))}
+        refiner-only loss fields are left out when unset, and always for the coarse network; the
+        decay fields when there is no decay."""
+        unset = {k for k in ("loss_scale", "rotation_weight") if self.__dict__[k] is None or net != "refiner"}
+        if self.lr_decay_at is None:
+            unset |= {"lr_decay_at", "lr_decay"}
+        return {k: v for k, v in self.__dict__.items() if k not in unset}
 
 
 @dataclass(frozen=True)
