@@ -8,7 +8,9 @@ PY        := $(VENV)/bin/python
 STAMP     := $(VENV)/.installed
 MANIFEST  ?= manifests/default.yaml
 OUT       ?=
-WORKERS   ?= 1
+# farm jobs at once; unset: 2 for `make dataset` (two Blender processes on 2 cores, the README's
+# measured build), 1 for `make experiment`
+WORKERS   ?=
 PYTEST_ARGS ?=
 # pytest-xdist processes for `make test`; each test file stays on one (module fixtures)
 TEST_WORKERS ?= 2
@@ -26,13 +28,13 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 dataset: $(STAMP)
-	$(VENV)/bin/nerfpose dataset build $(MANIFEST) $(if $(OUT),--out $(OUT)) --workers $(WORKERS)
+	$(VENV)/bin/nerfpose dataset build $(MANIFEST) $(if $(OUT),--out $(OUT)) --workers $(or $(WORKERS),2)
 
 smoke: $(STAMP)
 	$(VENV)/bin/nerfpose dataset build manifests/smoke.yaml
 
 experiment: $(STAMP)
-	$(VENV)/bin/nerfpose experiment $(EXPERIMENT) --out $(EXPERIMENT_OUT) --workers $(WORKERS)
+	$(VENV)/bin/nerfpose experiment $(EXPERIMENT) --out $(EXPERIMENT_OUT) --workers $(or $(WORKERS),1)
 
 test: $(STAMP)
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
