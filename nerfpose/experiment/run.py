@@ -12,18 +12,16 @@ Layout of ``DIR``::
     experiment.md, experiment.json, ar_bop.png, overlays.png
 
 Pose training and estimation run through their CLIs in child processes (one process per step,
-as the farm runs one per job): a crash takes down one step, a killed experiment kills its
-child, and a pose run killed half-way continues from its checkpoint (``--resume``; exact).
+as the farm runs one per job; forks of a server that imported torch once, farm/launch.py): a
+crash takes down one step, a killed experiment kills its child, and a pose run killed half-way
+continues from its checkpoint (``--resume``; exact).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 from typing import Callable
 
@@ -32,7 +30,6 @@ import yaml
 from .config import CONFIGURATIONS, ExperimentSpec, StageSpec, parse_experiment
 from .steps import ExperimentError, Steps
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 NETWORKS = ("coarse", "refiner")
 
 
@@ -88,15 +85,13 @@ def _manifest_key(manifest_path: Path) -> str:
 
 
 def _run_child(cmd: list[str], log: Path, step: str) -> None:
-    from ..farm.run import _die_with_parent  # the child dies with us: no orphan keeps training
+    """``nerfpose <cmd>`` in a child process (a fork of the warm server: farm/launch.py) that dies
+    with us, its output in ``log``."""
+    from ..farm.launch import run_module
 
     log.parent.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
-    with open(log, "w") as fh:
-        fh.write("$ " + " ".join(cmd) + "\n")
-        fh.flush()
-        rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT,
-                            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None).returncode
+    log.write_text("$ nerfpose " + " ".join(cmd) + "\n")
+    rc = run_module("nerfpose.cli", cmd, log)
     if rc != 0:
         tail = "\n".join(log.read_text(errors="replace").splitlines()[-5:])
         raise ExperimentError(f"step {step} failed (exit code {rc}); log {log}:\n{tail}")
@@ -114,7 +109,7 @@ def _pose_train(out: Path, dataset: Path, name: str, stage: StageSpec, net: str,
     key_file.write_text(key + "\n")
     p = exp.pose
     steps = stage.coarse_steps if net == "coarse" else stage.refiner_steps
-    cmd = [sys.executable, "-m", "nerfpose.cli", "pose", "train", "--dataset", str(dataset), "--split", stage.split,
+    cmd = ["pose", "train", "--dataset", str(dataset), "--split", stage.split,
            "--stage", net, "--renderer", stage.renderer, "--out", str(run_dir), "--steps", str(steps),
            "--batch-size", str(p.batch_size), "--seed", str(p.seed), "--device", p.device, "--quiet"]
     if p.threads:
@@ -150,7 +145,7 @@ def _estimate(out: Path, dataset: Path, cfg_name: str, renderer: str, coarse: st
     csv, viz = config_outputs(out, cfg_name)
     shutil.rmtree(viz, ignore_errors=True)
     csv.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "nerfpose.cli", "pose", "estimate", "--dataset", str(dataset), "--split", exp.test_split,
+    cmd = ["pose", "estimate", "--dataset", str(dataset), "--split", exp.test_split,
            "--renderer", renderer, "--coarse", coarse, "--refiner", refiner, "--iterations", str(exp.pose.iterations),
            "--out", str(csv), "--device", exp.pose.device, "--quiet"]
     if exp.pose.threads:
@@ -299,6 +294,10 @@ def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int 
     steps = Steps(out, say)
     shaders = {o.id: o.shader for o in manifest.objects}
     with BuildLock(out):
+        from ..farm.launch import fork_server_usable, start_fork_server
+
+        if fork_server_usable():
+            start_fork_server()  # it imports torch for the NeRF and pose steps while the first steps run
         done: dict[str, dict] = {}
         for st in experiment_steps(manifest_path, manifest, exp, out, steps, workers, scheduler, quiet):
             _, done[st.name] = steps.run(st.name, st.inputs, st.fn)

@@ -176,7 +176,7 @@ def check_device(manifest: Manifest) -> str | None:
     device = manifest.render.device
     if device == "cpu":
         return None
-    from .run import REPO_ROOT
+    from .launch import REPO_ROOT
 
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
     proc = subprocess.run([sys.executable, "-m", "blender_jobs.probe_device"], capture_output=True, text=True, env=env, cwd=REPO_ROOT)

@@ -9,23 +9,21 @@ skips jobs whose markers match. Locally jobs go through joblib; on a cluster the
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import re
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
 from .jobs import Job, write_spec
+from .launch import PRELOAD_NERF, JobProcess
 
 MARKER = "_complete.json"
-REPO_ROOT = Path(__file__).resolve().parents[2]
 _VIEW_LINE = re.compile(r"\[\w+\] view (\d+)/(\d+)")
 
 
@@ -79,14 +77,6 @@ def _tail(path: Path, n: int = 12) -> str:
     return "\n".join(useful[-n:])
 
 
-def _die_with_parent() -> None:
-    """Child-side: get SIGKILL when the build process dies, so no orphan keeps rendering."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def _describe_exit(rc: int | None, timeout_s: float | None) -> str:
     if rc is None:
         return f"timed out after {timeout_s:g} s"
@@ -107,30 +97,28 @@ def _attempt(out_root: Path, job: Job, threads: int, gpu_index: int | None, time
     write_spec(job, spec_file, {"work_dir": str(work), "out_root": str(out_root), "threads": threads, "gpu_index": gpu_index})
     log = log_path(out_root, job.job_id)
     log.parent.mkdir(exist_ok=True)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
-    cmd = [sys.executable, "-m", job_module(job.kind), str(spec_file)]
+    log.write_text("")
     start, views_seen, rc = time.monotonic(), 0, None
     try:
-        with open(log, "w") as fh:
-            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT,
-                                    preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
-            try:
-                while True:
-                    try:
-                        rc = proc.wait(timeout=0.5)
+        # Blender jobs get a fresh interpreter; Python jobs (a dotted kind) a fork of the warm server
+        proc = JobProcess(job_module(job.kind), [str(spec_file)], log, warm="." in job.kind, preload=PRELOAD_NERF)
+        try:
+            while True:
+                try:
+                    rc = proc.wait(timeout=0.5)
+                    break
+                except subprocess.TimeoutExpired:
+                    if timeout_s is not None and time.monotonic() - start > timeout_s:
+                        proc.kill()
+                        proc.wait()
+                        rc = None
                         break
-                    except subprocess.TimeoutExpired:
-                        if timeout_s is not None and time.monotonic() - start > timeout_s:
-                            proc.kill()
-                            proc.wait()
-                            rc = None
-                            break
-                    if on_views:
-                        views_seen = _report_views(log, views_seen, on_views)
-            finally:
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
+                if on_views:
+                    views_seen = _report_views(log, views_seen, on_views)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
         if on_views:
             _report_views(log, views_seen, on_views)
         if rc == 0 and all(marker_matches(work / o, job.spec_hash) for o in job.outputs):

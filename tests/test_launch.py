@@ -1,0 +1,89 @@
+"""Job processes (nerfpose/farm/launch.py): a fork of the warm server behaves as a fresh interpreter
+(exit code, output, folder, environment), fails alone, and dies with the process that launched it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+from nerfpose.farm import launch
+
+NO_PRELOAD = ()  # the mechanism is under test: a fork server that imports nothing starts in a second
+
+
+def _state(pid: int) -> str | None:
+    """The process's state letter (Z: exited, not yet reaped), or None once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return None
+
+
+@pytest.mark.parametrize("warm", [True, False])
+def test_child_sees_what_a_fresh_interpreter_would(tmp_path, monkeypatch, warm):
+    monkeypatch.setenv("NERFPOSE_PROBE", f"set after the server started, warm={warm}")
+    log = tmp_path / "job.log"
+    log.write_text("header\n")
+    proc = launch.JobProcess("tests.launch_probe", ["echo", "7"], log, warm=warm, preload=NO_PRELOAD)
+    assert proc.warm is (warm and launch.fork_server_usable())
+    assert proc.wait(timeout=120) == 7
+    lines = log.read_text().splitlines()
+    assert lines[0] == "header" and "to stderr" in lines  # appended, stderr into the same log
+    seen = json.loads(next(ln for ln in lines if ln.startswith("{")))
+    assert seen["argv"] == ["echo", "7"] and seen["cwd"] == str(REPO) and seen["pid"] == proc.pid != os.getpid()
+    assert seen["probe_env"] == f"set after the server started, warm={warm}"
+
+
+def test_failing_child_gives_exit_code_1_and_its_traceback(tmp_path):
+    log = tmp_path / "job.log"
+    assert launch.run_module("tests.launch_probe", ["raise"], log, preload=NO_PRELOAD) == 1
+    assert "ValueError: the probe failed on purpose" in log.read_text()
+    # the server is unharmed: the next job runs
+    assert launch.run_module("tests.launch_probe", ["echo", "0"], tmp_path / "next.log", preload=NO_PRELOAD) == 0
+
+
+def test_fresh_interpreter_can_be_asked_for(tmp_path, monkeypatch):
+    monkeypatch.setenv(launch.FRESH_ENV, "1")
+    assert not launch.fork_server_usable()
+    proc = launch.JobProcess("tests.launch_probe", ["echo", "5"], tmp_path / "job.log", preload=NO_PRELOAD)
+    assert not proc.warm and proc.wait(timeout=120) == 5
+
+
+def test_timeout_and_kill(tmp_path):
+    proc = launch.JobProcess("tests.launch_probe", ["sleep"], tmp_path / "job.log", preload=NO_PRELOAD)
+    with pytest.raises(subprocess.TimeoutExpired):
+        proc.wait(timeout=0.5)
+    assert proc.poll() is None
+    proc.kill()
+    assert proc.wait(timeout=30) == -signal.SIGKILL
+
+
+@pytest.mark.skipif(not launch.fork_server_usable(), reason="no fork server on this platform")
+def test_killed_launcher_takes_its_warm_child_and_the_server_with_it(tmp_path):
+    log = tmp_path / "job.log"
+    launcher = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom nerfpose.farm import launch\n"
+         f"p = launch.JobProcess('tests.launch_probe', ['sleep'], {str(log)!r}, preload=())\n"
+         "print(p.pid, flush=True)\ntime.sleep(600)\n"],
+        cwd=REPO, stdout=subprocess.PIPE, text=True)
+    child = int(launcher.stdout.readline().split()[0])
+    t0 = time.monotonic()
+    while "sleeping" not in (log.read_text() if log.is_file() else ""):  # the child runs its main
+        assert time.monotonic() - t0 < 120 and launcher.poll() is None
+        time.sleep(0.05)
+    server = int(Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[1])  # its parent
+    assert server != launcher.pid and _state(server) not in (None, "Z")
+    launcher.send_signal(signal.SIGKILL)
+    launcher.wait()
+    t0 = time.monotonic()
+    while _state(child) not in (None, "Z") or _state(server) not in (None, "Z"):
+        assert time.monotonic() - t0 < 10, f"child {_state(child)}, server {_state(server)} after the launcher was killed"
+        time.sleep(0.02)
