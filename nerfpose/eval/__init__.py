@@ -6,6 +6,14 @@ Modules: ``errors`` (MSSD, MSPD, ADD, ADI, re, te, re_sym_axis), ``symmetries``
 ``results`` (CSV), ``evaluate`` (in-memory pipeline), ``report`` (``run_eval``), ``cli``.
 """
 
-from .report import run_eval
-
 __all__ = ["run_eval"]
+
+
+def __getattr__(name: str):
+    # ``run_eval`` on first use: ``nerfpose.eval.cli`` is imported by every ``nerfpose`` command
+    # to build its parser, and should not pull in scipy with the package
+    if name == "run_eval":
+        from .report import run_eval
+
+        return run_eval
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

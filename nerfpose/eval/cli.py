@@ -11,11 +11,6 @@ import argparse
 import sys
 from typing import Sequence
 
-from nerfpose.formats.bop_read import BOPFormatError
-
-from .report import run_eval
-from .results import ResultsFormatError
-
 
 def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentParser:
     """Register ``eval`` on ``subparsers`` (from ``ArgumentParser.add_subparsers()``)."""
@@ -45,6 +40,12 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
 
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation described by ``args``; returns the exit code."""
+    # imported here: building the `nerfpose` parser (every command) should not pay for scipy
+    from nerfpose.formats.bop_read import BOPFormatError
+
+    from .report import run_eval
+    from .results import ResultsFormatError
+
     try:
         run_eval(args.results, args.dataset, out_dir=args.out, split=args.split,
                  targets_path=getattr(args, "targets", None),

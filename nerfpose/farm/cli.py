@@ -8,7 +8,6 @@ import json
 import sys
 
 from ..spec.manifest import ManifestError
-from .build import DeviceUnavailableError
 from .lock import BuildLockedError
 
 
@@ -17,6 +16,8 @@ def _user_errors(cmd):
 
     @functools.wraps(cmd)
     def wrapped(args) -> int:
+        from .build import DeviceUnavailableError  # here: build imports trimesh, which every command would pay for
+
         try:
             return cmd(args)
         except BuildLockedError as exc:
