@@ -1,10 +1,15 @@
-"""Same manifest and seed: identical JSON outputs and materials; another seed changes them."""
+"""Same manifest and seed: identical JSON outputs, materials and file hashes (whether the jobs are forks
+of the warm server or fresh interpreters); another seed changes them."""
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
-from conftest import build, smoke_data, write_manifest
+from conftest import REPO, build, smoke_data, write_manifest
+from nerfpose.farm import launch
 
 JSON_FILES = ["capture.json", "transforms.json", "transforms_train.json", "transforms_val.json", "transforms_test.json"]
 
@@ -36,8 +41,14 @@ def test_same_seed_same_outputs_other_seed_differs(tmp_path):
     m0 = write_manifest(tmp_path / "seed0.yaml", _tiny(0))
     m0b = write_manifest(tmp_path / "seed0_again.yaml", _tiny(0))
     m1 = write_manifest(tmp_path / "seed1.yaml", {**_tiny(1), "scenes": None})  # only its captures are compared
+    # a: Blender jobs forked from this process's warm server; b: each job a fresh interpreter
+    assert launch.use_family("blender")
     a = _outputs(build(m0, tmp_path / "a"))
-    b = _outputs(build(m0b, tmp_path / "b"))
+    res = subprocess.run([sys.executable, "-m", "nerfpose.cli", "dataset", "build", str(m0b), "--out", str(tmp_path / "b"),
+                          "--workers", "1", "--quiet"], cwd=REPO, capture_output=True, text=True,
+                         env={**os.environ, launch.FRESH_ENV: "1"})
+    assert res.returncode == 0, res.stdout + res.stderr
+    b = _outputs(tmp_path / "b")
     c = _outputs(build(m1, tmp_path / "c"))
     assert a == b
     assert a["materials"] != c["materials"]

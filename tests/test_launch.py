@@ -16,7 +16,9 @@ import pytest
 from conftest import REPO
 from nerfpose.farm import launch
 
-NO_PRELOAD = ()  # the mechanism is under test: a fork server that imports nothing starts in a second
+# Builds in this test process fork their Blender jobs from a "blender" server: the probes use it too
+# (a process has one server; a job of another family than the process's starts fresh, see below).
+FAMILY = "blender"
 
 
 def _state(pid: int) -> str | None:
@@ -32,8 +34,8 @@ def test_child_sees_what_a_fresh_interpreter_would(tmp_path, monkeypatch, warm):
     monkeypatch.setenv("NERFPOSE_PROBE", f"set after the server started, warm={warm}")
     log = tmp_path / "job.log"
     log.write_text("header\n")
-    proc = launch.JobProcess("tests.launch_probe", ["echo", "7"], log, warm=warm, preload=NO_PRELOAD)
-    assert proc.warm is (warm and launch.fork_server_usable())
+    proc = launch.JobProcess("tests.launch_probe", ["echo", "7"], log, FAMILY if warm else None)
+    assert proc.warm is (warm and launch.fork_server_usable() and launch.use_family(FAMILY))
     assert proc.wait(timeout=120) == 7
     lines = log.read_text().splitlines()
     assert lines[0] == "header" and "to stderr" in lines  # appended, stderr into the same log
@@ -44,21 +46,21 @@ def test_child_sees_what_a_fresh_interpreter_would(tmp_path, monkeypatch, warm):
 
 def test_failing_child_gives_exit_code_1_and_its_traceback(tmp_path):
     log = tmp_path / "job.log"
-    assert launch.run_module("tests.launch_probe", ["raise"], log, preload=NO_PRELOAD) == 1
+    assert launch.run_module("tests.launch_probe", ["raise"], log, FAMILY) == 1
     assert "ValueError: the probe failed on purpose" in log.read_text()
     # the server is unharmed: the next job runs
-    assert launch.run_module("tests.launch_probe", ["echo", "0"], tmp_path / "next.log", preload=NO_PRELOAD) == 0
+    assert launch.run_module("tests.launch_probe", ["echo", "0"], tmp_path / "next.log", FAMILY) == 0
 
 
 def test_fresh_interpreter_can_be_asked_for(tmp_path, monkeypatch):
     monkeypatch.setenv(launch.FRESH_ENV, "1")
     assert not launch.fork_server_usable()
-    proc = launch.JobProcess("tests.launch_probe", ["echo", "5"], tmp_path / "job.log", preload=NO_PRELOAD)
+    proc = launch.JobProcess("tests.launch_probe", ["echo", "5"], tmp_path / "job.log", FAMILY)
     assert not proc.warm and proc.wait(timeout=120) == 5
 
 
 def test_timeout_and_kill(tmp_path):
-    proc = launch.JobProcess("tests.launch_probe", ["sleep"], tmp_path / "job.log", preload=NO_PRELOAD)
+    proc = launch.JobProcess("tests.launch_probe", ["sleep"], tmp_path / "job.log", FAMILY)
     with pytest.raises(subprocess.TimeoutExpired):
         proc.wait(timeout=0.5)
     assert proc.poll() is None
@@ -71,7 +73,7 @@ def test_killed_launcher_takes_its_warm_child_and_the_server_with_it(tmp_path):
     log = tmp_path / "job.log"
     launcher = subprocess.Popen(
         [sys.executable, "-c", "import sys, time\nfrom nerfpose.farm import launch\n"
-         f"p = launch.JobProcess('tests.launch_probe', ['sleep'], {str(log)!r}, preload=())\n"
+         f"p = launch.JobProcess('tests.launch_probe', ['sleep'], {str(log)!r}, 'blender')\nassert p.warm\n"
          "print(p.pid, flush=True)\ntime.sleep(600)\n"],
         cwd=REPO, stdout=subprocess.PIPE, text=True)
     child = int(launcher.stdout.readline().split()[0])
@@ -87,3 +89,16 @@ def test_killed_launcher_takes_its_warm_child_and_the_server_with_it(tmp_path):
     while _state(child) not in (None, "Z") or _state(server) not in (None, "Z"):
         assert time.monotonic() - t0 < 10, f"child {_state(child)}, server {_state(server)} after the launcher was killed"
         time.sleep(0.02)
+
+
+def test_one_family_per_process_the_others_start_fresh(tmp_path):
+    """A process's first family sticks; a job of another family gets a fresh interpreter."""
+    script = ("import sys\nfrom nerfpose.farm import launch\n"
+              f"a = launch.JobProcess('tests.launch_probe', ['echo', '0'], {str(tmp_path / 'a.log')!r}, 'blender')\n"
+              f"b = launch.JobProcess('tests.launch_probe', ['echo', '0'], {str(tmp_path / 'b.log')!r}, 'torch')\n"
+              "print(a.warm, b.warm, a.wait(120), b.wait(120), launch.use_family('torch'))\n")
+    res = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == [str(launch.fork_server_usable()), "False", "0", "0", "False"]
+    with pytest.raises(ValueError, match="unknown fork server family 'gpu'"):
+        launch.use_family("gpu")

@@ -294,10 +294,9 @@ def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int 
     steps = Steps(out, say)
     shaders = {o.id: o.shader for o in manifest.objects}
     with BuildLock(out):
-        from ..farm.launch import fork_server_usable, start_fork_server
+        from ..farm.launch import use_family
 
-        if fork_server_usable():
-            start_fork_server()  # it imports torch for the NeRF and pose steps while the first steps run
+        use_family("torch")  # warm forks for the NeRF jobs and pose steps; the build's Blender jobs start fresh
         done: dict[str, dict] = {}
         for st in experiment_steps(manifest_path, manifest, exp, out, steps, workers, scheduler, quiet):
             _, done[st.name] = steps.run(st.name, st.inputs, st.fn)

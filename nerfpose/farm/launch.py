@@ -10,9 +10,13 @@ only imported and never ran torch (no thread pool, no CUDA context), which is wh
 forking it safe. Each fork is still a separate process with its own log, exit code and
 death-with-parent signal; only the imports are shared.
 
-Blender jobs keep a fresh interpreter (``bpy`` starts threads when imported). A fresh interpreter
-is also used where a fork server cannot be: outside Linux, inside a daemonic process (a Dask
-worker), or when ``NERFPOSE_FRESH_INTERPRETER=1`` asks for it.
+A process has one fork server (CPython's is a singleton), of one *family*, fixed by its first
+job or by ``use_family``: ``torch`` (NeRF jobs, pose steps) or ``blender`` (Blender jobs: numpy,
+scipy and trimesh preloaded, never bpy, which starts threads when imported and so is imported by
+each child, nor torch, whose globally loaded libraries must not meet Blender's). A job of another
+family than the server's gets a fresh interpreter, as it does where a fork server cannot be used:
+outside Linux, inside a daemonic process (a Dask worker), or when ``NERFPOSE_FRESH_INTERPRETER=1``
+asks for it.
 
 An entry module has ``main(argv) -> int``; a fresh interpreter runs it as ``python -m module``.
 """
@@ -30,11 +34,15 @@ import threading
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-# What a fork server imports once (an import that fails is skipped by multiprocessing): for NeRF
-# jobs, and for the pose steps of an experiment (which also runs NeRF jobs: a superset).
-PRELOAD_NERF = ("torch", "torch._dynamo", "torch.optim", "nerfpose.nerf.trainer", "nerfpose.nerf.train_job")
-PRELOAD_POSE = PRELOAD_NERF + ("torchvision", "trimesh", "nerfpose.cli", "nerfpose.pose.cli", "nerfpose.pose.training",
-                               "nerfpose.pose.estimation")
+# What a fork server imports once, per family (an import that fails is skipped by multiprocessing).
+FAMILIES: dict[str, tuple[str, ...]] = {
+    "torch": ("torch", "torch._dynamo", "torch.optim", "torchvision", "trimesh", "nerfpose.nerf.trainer",
+              "nerfpose.nerf.train_job", "nerfpose.cli", "nerfpose.pose.cli", "nerfpose.pose.training",
+              "nerfpose.pose.estimation"),
+    "blender": ("numpy", "scipy.spatial", "trimesh", "yaml", "PIL.Image", "OpenEXR", "nerfpose.formats.bop",
+                "nerfpose.formats.images", "nerfpose.formats.nerf_capture", "nerfpose.farm.plan_scenes",
+                "nerfpose.farm.exposure", "nerfpose.spec.shaders", "nerfpose.spec.seeding"),
+}
 FRESH_ENV = "NERFPOSE_FRESH_INTERPRETER"
 
 
@@ -51,18 +59,29 @@ def fork_server_usable() -> bool:
             and not multiprocessing.current_process().daemon)
 
 
+_family: str | None = None  # this process's fork server family, once chosen
 _context = None
 
 
-def start_fork_server(preload: tuple[str, ...] = PRELOAD_POSE):
-    """The process's fork server, started (in the background: it imports while we go on) on the
-    first call with that call's ``preload``; later calls get the same server."""
+def use_family(family: str) -> bool:
+    """Choose this process's fork server family, unless one is chosen already; True when the
+    process's family is ``family``. Starts nothing."""
+    global _family
+    if family not in FAMILIES:
+        raise ValueError(f"unknown fork server family {family!r} (known: {sorted(FAMILIES)})")
+    if _family is None:
+        _family = family
+    return _family == family
+
+
+def _fork_server():
+    """The process's fork server, started on first use (it imports in the background)."""
     global _context
     if _context is None:
         from multiprocessing import forkserver
 
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(list(preload))
+        ctx.set_forkserver_preload(list(FAMILIES[_family]))
         forkserver.ensure_running()
         _context = ctx
     return _context
@@ -121,13 +140,13 @@ class JobProcess:
     """A started job: ``wait(timeout)`` (raises subprocess.TimeoutExpired), ``poll()``, ``kill()``;
     return codes as subprocess's (negative: killed by that signal)."""
 
-    def __init__(self, module: str, argv: list[str], log: Path, warm: bool = True,
-                 preload: tuple[str, ...] = PRELOAD_POSE):
+    def __init__(self, module: str, argv: list[str], log: Path, family: str | None = None):
+        """``family``: the fork server family the job may start from (``None``: a fresh interpreter)."""
         log = Path(log)
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
-        self.warm = warm and fork_server_usable()
+        self.warm = family is not None and fork_server_usable() and use_family(family)
         if self.warm:
-            self._proc = start_fork_server(preload).Process(target=_child_main, args=(module, list(argv), str(log), str(REPO_ROOT), env),
+            self._proc = _fork_server().Process(target=_child_main, args=(module, list(argv), str(log), str(REPO_ROOT), env),
                                                 name=f"{module} {' '.join(argv)[:60]}")
             self._proc.start()
         else:
@@ -156,10 +175,10 @@ class JobProcess:
             self._proc.kill()
 
 
-def run_module(module: str, argv: list[str], log: Path, warm: bool = True, preload: tuple[str, ...] = PRELOAD_POSE) -> int:
+def run_module(module: str, argv: list[str], log: Path, family: str | None = "torch") -> int:
     """Run ``module``'s ``main(argv)`` in a child process with its output appended to ``log``;
     returns its exit code (the child is killed if we are interrupted)."""
-    proc = JobProcess(module, argv, log, warm=warm, preload=preload)
+    proc = JobProcess(module, argv, log, family)
     try:
         return proc.wait()
     finally:

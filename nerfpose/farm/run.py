@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 from .jobs import Job, write_spec
-from .launch import PRELOAD_NERF, JobProcess
+from .launch import JobProcess
 
 MARKER = "_complete.json"
 _VIEW_LINE = re.compile(r"\[\w+\] view (\d+)/(\d+)")
@@ -100,8 +100,9 @@ def _attempt(out_root: Path, job: Job, threads: int, gpu_index: int | None, time
     log.write_text("")
     start, views_seen, rc = time.monotonic(), 0, None
     try:
-        # Blender jobs get a fresh interpreter; Python jobs (a dotted kind) a fork of the warm server
-        proc = JobProcess(job_module(job.kind), [str(spec_file)], log, warm="." in job.kind, preload=PRELOAD_NERF)
+        # a fork of the warm server of the job's family (launch.py): torch for the Python jobs (a
+        # dotted kind: NeRF training), blender for the bpy ones
+        proc = JobProcess(job_module(job.kind), [str(spec_file)], log, family="torch" if "." in job.kind else "blender")
         try:
             while True:
                 try:
