@@ -95,8 +95,8 @@ def test_one_family_per_process_the_others_start_fresh(tmp_path):
     """A process's first family sticks; a job of another family gets a fresh interpreter."""
     script = ("import sys\nfrom nerfpose.farm import launch\n"
               f"a = launch.JobProcess('tests.launch_probe', ['echo', '0'], {str(tmp_path / 'a.log')!r}, 'blender')\n"
-              f"b = launch.JobProcess('tests.launch_probe', ['echo', '0'], {str(tmp_path / 'b.log')!r}, 'torch')\n"
-              "print(a.warm, b.warm, a.wait(120), b.wait(120), launch.use_family('torch'))\n")
+              f"b = launch.JobProcess('tests.launch_probe', ['echo', '0'], {str(tmp_path / 'b.log')!r}, 'nerf')\n"
+              "print(a.warm, b.warm, a.wait(120), b.wait(120), launch.use_family('pose'))\n")
     res = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert res.stdout.split() == [str(launch.fork_server_usable()), "False", "0", "0", "False"]

@@ -296,7 +296,7 @@ def run_experiment(manifest_path: str | Path, out_dir: str | Path, workers: int 
     with BuildLock(out):
         from ..farm.launch import use_family
 
-        use_family("torch")  # warm forks for the NeRF jobs and pose steps; the build's Blender jobs start fresh
+        use_family("pose")  # warm forks for the NeRF jobs and pose steps; the build's Blender jobs start fresh
         done: dict[str, dict] = {}
         for st in experiment_steps(manifest_path, manifest, exp, out, steps, workers, scheduler, quiet):
             _, done[st.name] = steps.run(st.name, st.inputs, st.fn)

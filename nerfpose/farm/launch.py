@@ -1,24 +1,27 @@
-"""Job processes: a fresh interpreter, or a fork of a warm server that imported torch once.
+"""Job processes: forks of a warm server that imported the heavy modules once, or fresh interpreters.
 
-Every NeRF job and every step of an experiment is a process of its own (a crash or a kill takes
+Every farm job and every step of an experiment is a process of its own (a crash or a kill takes
 down one job; a killed parent takes its children with it). A fresh interpreter, though, pays
-about 7 s of imports on a 2-core machine before any work: torch ~3.5 s, ``torch._dynamo`` ~3 s
-(pulled in by the first ``torch.optim`` optimiser and by ``torchvision.ops``), trimesh ~1 s, often
-more than a small job's own work. So Python jobs are started as forks of CPython's
-multiprocessing *fork server*, preloaded with those modules: a single-threaded process that
-only imported and never ran torch (no thread pool, no CUDA context), which is what makes
-forking it safe. Each fork is still a separate process with its own log, exit code and
-death-with-parent signal; only the imports are shared.
+seconds of imports on a 2-core machine before any work: torch ~3.5 s and ``torch._dynamo`` ~3 s
+(pulled in by the first ``torch.optim`` optimiser and by ``torchvision.ops``) for a NeRF job or a
+pose step, numpy, scipy and trimesh ~1.5 s for a Blender job; often more than a small job's own
+work. So jobs are started as forks of CPython's multiprocessing *fork server*, preloaded with
+those modules: a single-threaded process that only imported and never ran them (no torch thread
+pool, no CUDA context), which is what makes forking it safe. Each fork is still a separate
+process with its own log, exit code and environment, and it dies with the process that launched
+it; only the imports are shared.
 
-A process has one fork server (CPython's is a singleton), of one *family*, fixed by its first
-job or by ``use_family``: ``torch`` (NeRF jobs, pose steps) or ``blender`` (Blender jobs: numpy,
-scipy and trimesh preloaded, never bpy, which starts threads when imported and so is imported by
-each child, nor torch, whose globally loaded libraries must not meet Blender's). A job of another
-family than the server's gets a fresh interpreter, as it does where a fork server cannot be used:
-outside Linux, inside a daemonic process (a Dask worker), or when ``NERFPOSE_FRESH_INTERPRETER=1``
-asks for it.
+A process has one fork server (CPython's is a singleton) of one *family*, fixed by its first job
+or by ``use_family``: ``nerf`` or ``pose`` (torch; NeRF jobs and pose steps fork from either), or
+``blender`` (never bpy, which starts threads when imported and so is imported by each child, nor
+torch, whose globally loaded libraries must not meet Blender's). A job of another family than
+the server's gets a fresh interpreter, as it does where a fork server cannot be used: outside
+Linux, inside a daemonic process (a Dask worker), or when ``NERFPOSE_FRESH_INTERPRETER=1`` asks
+for it.
 
 An entry module has ``main(argv) -> int``; a fresh interpreter runs it as ``python -m module``.
+The launching program's main module must be import-safe (``if __name__ == "__main__":``), as for
+any multiprocessing start method other than fork.
 """
 
 from __future__ import annotations
@@ -34,15 +37,20 @@ import threading
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-# What a fork server imports once, per family (an import that fails is skipped by multiprocessing).
+# What a fork server imports once, per family (an import that fails is skipped by multiprocessing):
+# the least that saves a NeRF job its imports (more would cost a one-job `nerf train-all` more than
+# a fresh interpreter), more for the pose steps, and the Blender jobs' own.
+_NERF = ("torch", "torch._dynamo", "torch.optim", "nerfpose.nerf.trainer", "nerfpose.nerf.train_job")
 FAMILIES: dict[str, tuple[str, ...]] = {
-    "torch": ("torch", "torch._dynamo", "torch.optim", "torchvision", "trimesh", "nerfpose.nerf.trainer",
-              "nerfpose.nerf.train_job", "nerfpose.cli", "nerfpose.pose.cli", "nerfpose.pose.training",
-              "nerfpose.pose.estimation"),
+    "nerf": _NERF,
+    "pose": _NERF + ("torchvision", "trimesh", "nerfpose.cli", "nerfpose.pose.cli", "nerfpose.pose.training",
+                     "nerfpose.pose.estimation"),
     "blender": ("numpy", "scipy.spatial", "trimesh", "yaml", "PIL.Image", "OpenEXR", "nerfpose.formats.bop",
                 "nerfpose.formats.images", "nerfpose.formats.nerf_capture", "nerfpose.farm.plan_scenes",
                 "nerfpose.farm.exposure", "nerfpose.spec.shaders", "nerfpose.spec.seeding"),
 }
+# The server families a job of each family may fork from (torch jobs from either torch server).
+_RUNS_ON = {"nerf": {"nerf", "pose"}, "pose": {"pose", "nerf"}, "blender": {"blender"}}
 FRESH_ENV = "NERFPOSE_FRESH_INTERPRETER"
 
 
@@ -64,14 +72,14 @@ _context = None
 
 
 def use_family(family: str) -> bool:
-    """Choose this process's fork server family, unless one is chosen already; True when the
-    process's family is ``family``. Starts nothing."""
+    """Choose this process's fork server family, unless one is chosen already; True when a job of
+    ``family`` may fork from the process's server. Starts nothing."""
     global _family
     if family not in FAMILIES:
         raise ValueError(f"unknown fork server family {family!r} (known: {sorted(FAMILIES)})")
     if _family is None:
         _family = family
-    return _family == family
+    return _family in _RUNS_ON[family]
 
 
 def _fork_server():
@@ -175,7 +183,7 @@ class JobProcess:
             self._proc.kill()
 
 
-def run_module(module: str, argv: list[str], log: Path, family: str | None = "torch") -> int:
+def run_module(module: str, argv: list[str], log: Path, family: str | None = "pose") -> int:
     """Run ``module``'s ``main(argv)`` in a child process with its output appended to ``log``;
     returns its exit code (the child is killed if we are interrupted)."""
     proc = JobProcess(module, argv, log, family)

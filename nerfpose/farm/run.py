@@ -100,9 +100,9 @@ def _attempt(out_root: Path, job: Job, threads: int, gpu_index: int | None, time
     log.write_text("")
     start, views_seen, rc = time.monotonic(), 0, None
     try:
-        # a fork of the warm server of the job's family (launch.py): torch for the Python jobs (a
+        # a fork of the warm server of the job's family (launch.py): nerf for the Python jobs (a
         # dotted kind: NeRF training), blender for the bpy ones
-        proc = JobProcess(job_module(job.kind), [str(spec_file)], log, family="torch" if "." in job.kind else "blender")
+        proc = JobProcess(job_module(job.kind), [str(spec_file)], log, family="nerf" if "." in job.kind else "blender")
         try:
             while True:
                 try:
