@@ -12,7 +12,8 @@ OUT       ?=
 # measured build), 1 for `make experiment`
 WORKERS   ?=
 PYTEST_ARGS ?=
-# pytest-xdist processes for `make test`; each test file stays on one (module fixtures)
+# pytest-xdist processes for `make test`; each test file stays on one (module fixtures), handed out
+# longest first (tests/conftest.py's FILE_SECONDS)
 TEST_WORKERS ?= 2
 EXPERIMENT ?= manifests/experiment.yaml
 EXPERIMENT_OUT ?= build/experiment
@@ -37,7 +38,7 @@ experiment: $(STAMP)
 	$(VENV)/bin/nerfpose experiment $(EXPERIMENT) --out $(EXPERIMENT_OUT) --workers $(or $(WORKERS),1)
 
 test: $(STAMP)
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/capture_speed.py

@@ -19,6 +19,20 @@ import yaml
 REPO = Path(__file__).resolve().parent.parent
 SMOKE = REPO / "manifests" / "smoke.yaml"
 
+# Seconds of work of the slow test files (pytest --durations=0 on the 2-core machine, rounded). With
+# `make test`'s `--dist loadfile --no-loadscope-reorder`, pytest-xdist hands files out in collection
+# order, so sorting them longest first lets the short files fill the end, where xdist's default
+# (most tests first) left test_experiment.py, 6 tests and the longest file, for last while the
+# other process idled. Only the wall time depends on this list; files not in it keep their order.
+FILE_SECONDS = {"test_experiment.py": 210, "test_nerf_train_all.py": 150, "test_nerf_train.py": 125,
+                "test_farm.py": 105, "test_scenes.py": 85, "test_scene_quality.py": 80, "test_pose_training.py": 55,
+                "test_determinism.py": 55, "test_pose_renderers.py": 40, "test_render_settings.py": 35,
+                "test_user_meshes.py": 30, "test_manifest_libraries.py": 20, "test_diffuse.py": 18}
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))  # stable: each file's tests keep their order
+
 
 def write_manifest(path: Path, data: dict) -> Path:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
