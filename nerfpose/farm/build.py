@@ -176,10 +176,10 @@ def check_device(manifest: Manifest) -> str | None:
     device = manifest.render.device
     if device == "cpu":
         return None
-    from .launch import REPO_ROOT
+    from .launch import REPO_ROOT, child_env
 
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
-    proc = subprocess.run([sys.executable, "-m", "blender_jobs.probe_device"], capture_output=True, text=True, env=env, cwd=REPO_ROOT)
+    proc = subprocess.run([sys.executable, "-m", "blender_jobs.probe_device"], capture_output=True, text=True, env=child_env(),
+                          cwd=REPO_ROOT)
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
     backends = json.loads(lines[-1])["backends"] if proc.returncode == 0 and lines else {}
     if device == "auto":

@@ -62,6 +62,11 @@ def die_with_parent() -> None:
         pass
 
 
+def child_env() -> dict[str, str]:
+    """A job's environment: ours, with the repository first on PYTHONPATH (blender_jobs, nerfpose)."""
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
+
+
 def fork_server_usable() -> bool:
     return (sys.platform.startswith("linux") and os.environ.get(FRESH_ENV, "") in ("", "0")
             and not multiprocessing.current_process().daemon)
@@ -151,7 +156,7 @@ class JobProcess:
     def __init__(self, module: str, argv: list[str], log: Path, family: str | None = None):
         """``family``: the fork server family the job may start from (``None``: a fresh interpreter)."""
         log = Path(log)
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))}
+        env = child_env()
         self.warm = family is not None and fork_server_usable() and use_family(family)
         if self.warm:
             self._proc = _fork_server().Process(target=_child_main, args=(module, list(argv), str(log), str(REPO_ROOT), env),
