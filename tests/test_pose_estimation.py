@@ -99,6 +99,25 @@ def test_identity_refiner_keeps_ground_truth_init_poses(smoke_build, checkpoints
         assert r.score == e.score
 
 
+def test_networks_seeing_normals_without_stem_pool_run_the_pipeline(smoke_build, tmp_path, capsys):
+    # the 6-channel layout (render + normals from its depth) on both stages, one without the
+    # stem's max-pool: loaded from their configs, fed what they were built for
+    torch.manual_seed(1)
+    cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow", "render_input": "rgb+normals"}
+    ckpt = {"coarse": save_pose_checkpoint(tmp_path / "c", PoseNetwork("coarse", "narrow", render_channels=6), None, 0, cfg),
+            "refiner": save_pose_checkpoint(tmp_path / "r", PoseNetwork("refiner", "narrow", render_channels=6,
+                                                                        stem_pool=False), None, 0, cfg)}
+    rc, err = _estimate(smoke_build, ckpt, tmp_path / "res.csv", capsys=capsys)
+    assert rc == 0, err
+    wanted = sorted((s, i, g["obj_id"]) for (s, i), lst in _gt(smoke_build).items() for g in lst if g["visib_fract"] > 0)
+    assert sorted((e.scene_id, e.im_id, e.obj_id) for e in read_results(str(tmp_path / "res.csv"))) == wanted
+    # a training config that says another layout than the network's is refused, naming it
+    bad = save_pose_checkpoint(tmp_path / "bad", PoseNetwork("refiner", "narrow", render_channels=6), None, 0,
+                               {**cfg, "render_input": "rgb"})
+    rc, err = _estimate(smoke_build, {**ckpt, "refiner": bad}, tmp_path / "bad.csv", capsys=capsys)
+    assert rc == 2 and "render_input" in err and not (tmp_path / "bad.csv").exists()
+
+
 def _detections(path: Path, smoke_build: Path, **change) -> Path:
     (s, i), lst = sorted(_gt(smoke_build).items())[0]
     det = {"scene_id": s, "image_id": i, "category_id": lst[0]["obj_id"], "bbox": lst[0]["bbox_visib"], "score": 0.9}

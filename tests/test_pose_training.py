@@ -146,6 +146,31 @@ def test_cli_resume_and_init(data, tmp_path):
         assert torch.equal(v, payload["network"][k]), k
 
 
+def test_cli_init_into_normals_without_stem_pool_then_resume(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--renderer", "mesh", "--stage", "refiner",
+              "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet"]
+    run = tmp_path / "rgb"
+    assert main(common + ["--backbone", "narrow", "--steps", "1", "--out", str(run)]) == 0
+    wide = tmp_path / "wide"
+    assert main(common + ["--init", str(run), "--render-input", "rgb+normals", "--no-stem-pool", "--steps", "0",
+                          "--out", str(wide)]) == 0
+    before, after = read_pose_payload(run), read_pose_payload(wide)
+    assert after["network_config"]["render_channels"] == 6 and after["network_config"]["stem_pool"] is False
+    assert after["train_config"]["render_input"] == "rgb+normals" and after["train_config"]["stem_pool"] is False
+    w0, w1 = before["network"]["backbone.conv1.weight"], after["network"]["backbone.conv1.weight"]
+    assert torch.equal(w1[:, :6], w0) and torch.all(w1[:, 6:] == 0)  # observed + RGB kept, normals at zero
+    # --resume rebuilds the same layout from the run's own config and trains it
+    assert main(common + ["--steps", "2", "--resume", "--out", str(wide)]) == 0
+    ck = load_pose_checkpoint(wide, device="cpu", head="refiner")
+    assert ck.step == 2 and ck.render_channels == 6 and ck.network.stem_pool is False
+    assert float(ck.network.backbone.conv1.weight.detach()[:, 6:].abs().sum()) > 0  # the new channels learn
+    # fewer channels than the --init network's: refused, naming it, nothing written
+    capsys.readouterr()
+    assert main(common + ["--init", str(wide), "--render-input", "rgb", "--steps", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "fewer channels" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
 @pytest.mark.parametrize("case", ["split", "renderer", "stage", "init_stage", "init_file", "init_scale", "existing_run"])
 def test_bad_input_exits_2_naming_it(data, tmp_path, capsys, case):
     root, _, _ = data

@@ -8,6 +8,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py and 
                         [--crop W H] [--batch-size B] [--lr LR] [--seed S] [--device D]
                         [--threads T] [--nerf-root DIR] [--scenes ID ...] [--checkpoint-every N] [--quiet]
                         [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|balanced|metres] [--rotation-weight W]
+                        [--render-input rgb|rgb+alpha|rgb+normals] [--no-stem-pool]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
 unknown renderer, an existing run without --resume) is one line naming it and exit code 2, before
@@ -80,6 +81,12 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--xy-output-scale", type=float, default=None,
                    help="refiner from scratch: crop pixels per unit of the network's raw image-plane outputs "
                    "(default crop width / 6.4, i.e. 10 at 64 px; 1 is the unscaled head of runs before it existed)")
+    p.add_argument("--render-input", default=None, choices=("rgb", "rgb+alpha", "rgb+normals"),
+                   help="what the network sees of a render besides the observed crop (default rgb; with --init the "
+                   "earlier network's, or one with more channels, the new ones starting at zero weight)")
+    p.add_argument("--no-stem-pool", action="store_true",
+                   help="no max-pool after the backbone's stem: feature maps twice as large each way, ~4x the "
+                   "network's compute (with --init, the earlier weights in the new layout)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -103,12 +110,15 @@ def train_config_from_args(args):
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
                  "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,
+                 "render_input": args.render_input,
                  "crop_size": tuple(args.crop) if args.crop else None}
     for k, v in overrides.items():
         if v is not None:
             setattr(cfg, k, v)
     if args.no_augment:
         cfg.augment = False
+    if args.no_stem_pool:
+        cfg.stem_pool = False
     if args.steps is not None or args.minutes is not None:
         cfg.steps, cfg.minutes = args.steps, args.minutes
     return cfg
@@ -134,6 +144,8 @@ def prepare_training(args):
     """Every check and every load, before anything is written: (trainer, run folder, resume file)."""
     from .checkpoint import CHECKPOINT_NAME, load_pose_checkpoint, read_pose_payload
     from .errors import PoseInputError
+    from .networks import adapted
+    from .render_input import RENDER_INPUTS, layout_of
     from .renderers import load_renderers
     from .samples import PoseObjectSamples
     from .training import PoseTrainer, TrainConfig
@@ -177,6 +189,16 @@ def prepare_training(args):
             raise PoseInputError(f"--init {args.init}: its xy output scale is {init_scale:g}, "
                                  f"--xy-output-scale says {args.xy_output_scale:g}")
         network = init.network.train()
+        init_layout = layout_of(network.render_channels)
+        if args.render_input is None:
+            cfg.render_input = init_layout
+        if not args.no_stem_pool:
+            cfg.stem_pool = network.stem_pool  # an --init without the max-pool keeps its layout
+        if RENDER_INPUTS[cfg.render_input] < network.render_channels:
+            raise PoseInputError(f"--init {args.init}: its network sees {init_layout}, --render-input "
+                                 f"{cfg.render_input} has fewer channels")
+        if cfg.render_input != init_layout or cfg.stem_pool != network.stem_pool:
+            network = adapted(network, RENDER_INPUTS[cfg.render_input], cfg.stem_pool)
     samples = PoseObjectSamples(cfg.dataset, split=cfg.split, min_visib_fract=cfg.min_visib_fract,
                                 min_box_px=cfg.min_box_px, n_points=cfg.n_points, scene_ids=cfg.scene_ids,
                                 seed=cfg.seed)

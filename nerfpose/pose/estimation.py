@@ -33,6 +33,7 @@ import torch
 from . import crops, hypotheses
 from .checkpoint import PoseCheckpoint
 from .errors import PoseInputError
+from .render_input import layout_of, render_input
 from .update import apply_refiner_update
 
 
@@ -58,24 +59,6 @@ class Timings:
                 "n_hypotheses": self.n_hypotheses, "render_per_hypothesis_s": self.render_per_hypothesis_s}
 
 
-def render_input(renders: dict, channels: int) -> torch.Tensor:
-    """The network's rendered input (B, C, h, w) from a renderer's output.
-
-    C = 3: the RGB render (premultiplied over black); C = 4: RGB + alpha. The same layout the
-    trainer feeds (nerfpose/pose/training.py).
-    """
-    rgb = torch.as_tensor(np.asarray(renders["rgb"]), dtype=torch.float32)
-    if rgb.ndim == 3:
-        rgb = rgb[None]
-    x = rgb.permute(0, 3, 1, 2)
-    if channels == 3:
-        return x.contiguous()
-    if channels == 4:
-        a = torch.as_tensor(np.asarray(renders["alpha"]), dtype=torch.float32).reshape(x.shape[0], 1, *x.shape[2:])
-        return torch.cat([x, a], dim=1).contiguous()
-    raise PoseInputError(f"render_channels {channels}: this estimator renders 3 (RGB) or 4 (RGB + alpha) channels")
-
-
 def check_checkpoints(coarse: PoseCheckpoint | None, refiner: PoseCheckpoint) -> None:
     """Heads, crop sizes and render channels must be usable together (PoseInputError otherwise)."""
     for ck, head, opt in ((coarse, "coarse", "--coarse"), (refiner, "refiner", "--refiner")):
@@ -91,8 +74,13 @@ def check_checkpoints(coarse: PoseCheckpoint | None, refiner: PoseCheckpoint) ->
         if net_c != ck.render_channels or int(tc) != net_c:
             raise PoseInputError(f"{ck.path}: render_channels inconsistent (network {net_c}, "
                                  f"checkpoint {ck.render_channels}, training config {tc})")
-        if net_c not in (3, 4):
-            raise PoseInputError(f"{ck.path}: render_channels {net_c}, this estimator renders 3 or 4")
+        try:
+            layout = layout_of(net_c)
+        except ValueError as exc:
+            raise PoseInputError(f"{ck.path}: {exc}") from None
+        if ck.train_config.get("render_input", layout) != layout:
+            raise PoseInputError(f"{ck.path}: training config says render_input {ck.train_config['render_input']!r}, "
+                                 f"its network sees {layout} ({net_c} channels)")
 
 
 class PoseEstimator:
@@ -176,10 +164,11 @@ class PoseEstimator:
         T = hypotheses.initial_poses(self.rotations, K, box, self.points[int(obj_id)])
         K_crop = crops.crop_cameras(K, np.asarray(box, dtype=np.float64)[None], w, h, ck.crop_scale)
         observed = crops.crop_images(image, K[None], K_crop, w, h)
-        renders, dt = self._render(obj_id, np.repeat(K_crop, len(T), axis=0), T, w, h, tm)
+        K_all = np.repeat(K_crop, len(T), axis=0)
+        renders, dt = self._render(obj_id, K_all, T, w, h, tm)
         tm.coarse_render_s += dt
         tm.n_hypotheses += len(T)
-        logits = self._network(ck, observed, render_input(renders, ck.render_channels), tm)
+        logits = self._network(ck, observed, render_input(renders, ck.render_channels, K_all), tm)
         return T, logits.float().cpu().numpy()
 
     @torch.no_grad()
@@ -201,7 +190,7 @@ class PoseEstimator:
                 break
             observed = crops.crop_images(image, K[None], K_crop, w, h)
             renders, _ = self._render(obj_id, K_crop, T, w, h, tm)
-            out = self._network(ck, observed, render_input(renders, ck.render_channels), tm)
+            out = self._network(ck, observed, render_input(renders, ck.render_channels, K_crop), tm)
             T_new = apply_refiner_update(torch.from_numpy(T), torch.from_numpy(K_crop), out.double().cpu())
             T = T_new.numpy().copy()  # detached: the next iteration starts from plain numbers
             if trace is not None:

@@ -9,6 +9,12 @@ weights (none can be downloaded here): everything is trained from scratch.
 
 Backbones: ``resnet34`` (MegaPose's, default), ``resnet18``, and ``narrow`` for the CPU: the
 resnet18 layout (BasicBlocks, [2, 2, 2, 2]) at half the widths (32-64-128-256).
+``stem_pool=False`` drops the stem's max-pool: every later feature map twice as large each way
+(the narrow network's last one 4 x 3 instead of 2 x 2 at 64 x 48), about four times the compute.
+
+Fine-tuning into a different layout (``adapted``): a network given more rendered channels gets
+zero weights for them, so it starts as the earlier network; dropping the max-pool keeps every
+weight (convolutions do not depend on the map size) and changes what the filters see.
 
 The refiner's image-plane outputs are the linear head's two numbers times ``xy_output_scale``
 (crop pixels per unit). Why: the update's targets differ in size by two orders (6D rotation
@@ -69,7 +75,7 @@ class PoseNetwork(nn.Module):
     """forward(observed (B, 3, h, w), rendered (B, C, h, w)) -> (B,) logits or (B, 9)."""
 
     def __init__(self, head: str, backbone: str = "resnet34", render_channels: int = 3,
-                 xy_output_scale: float = 1.0) -> None:
+                 xy_output_scale: float = 1.0, stem_pool: bool = True) -> None:
         super().__init__()
         if head not in HEAD_OUTPUTS:
             raise ValueError(f"head: expected one of {sorted(HEAD_OUTPUTS)}, got {head!r}")
@@ -81,8 +87,11 @@ class PoseNetwork(nn.Module):
             raise ValueError(f"xy_output_scale: expected a positive number, got {xy_output_scale!r}")
         if head != "refiner" and xy_output_scale != 1.0:
             raise ValueError(f"xy_output_scale: only the refiner has xy outputs (head {head!r}, got {xy_output_scale!r})")
+        if not isinstance(stem_pool, bool):
+            raise ValueError(f"stem_pool: expected true or false, got {stem_pool!r}")
         self.head_kind, self.backbone_name, self.render_channels = head, backbone, render_channels
         self.xy_output_scale = float(xy_output_scale)
+        self.stem_pool = stem_pool
 
         net = _make_backbone(backbone)
         old = net.conv1
@@ -91,6 +100,8 @@ class PoseNetwork(nn.Module):
         nn.init.kaiming_normal_(net.conv1.weight, mode="fan_out", nonlinearity="relu")
         n_features = net.fc.in_features
         net.fc = nn.Identity()  # the backbone ends with global average pooling + flatten
+        if not stem_pool:
+            net.maxpool = nn.Identity()
         self.backbone = net
         self.head = nn.Linear(n_features, HEAD_OUTPUTS[head])
         if head == "refiner":
@@ -104,12 +115,14 @@ class PoseNetwork(nn.Module):
         cfg = {"head": self.head_kind, "backbone": self.backbone_name, "render_channels": self.render_channels}
         if self.head_kind == "refiner":
             cfg["xy_output_scale"] = self.xy_output_scale
+        if not self.stem_pool:  # absent for the default, so older configs read the same
+            cfg["stem_pool"] = False
         return cfg
 
     @classmethod
     def from_config(cls, config: dict) -> "PoseNetwork":
         # refiners saved before xy_output_scale existed had scale 1 (the constructor's default)
-        unknown = sorted(set(config) - {"head", "backbone", "render_channels", "xy_output_scale"})
+        unknown = sorted(set(config) - {"head", "backbone", "render_channels", "xy_output_scale", "stem_pool"})
         if unknown:
             raise ValueError(f"network config: unknown key {unknown[0]!r}")
         return cls(**config)
@@ -128,3 +141,19 @@ class PoseNetwork(nn.Module):
         if self.xy_output_scale != 1.0:
             out = torch.cat([out[:, :6], out[:, 6:8] * self.xy_output_scale, out[:, 8:]], dim=1)
         return out
+
+
+def adapted(network: PoseNetwork, render_channels: int, stem_pool: bool) -> PoseNetwork:
+    """``network``'s weights in a network with ``render_channels`` rendered channels (at least
+    as many: the new ones start at zero weight) and the stem's max-pool on or off."""
+    if render_channels < network.render_channels:
+        raise ValueError(f"render_channels {render_channels}: fewer than the network's {network.render_channels}")
+    cfg = dict(network.config, render_channels=render_channels, stem_pool=stem_pool)
+    out = PoseNetwork(**cfg)
+    state = network.state_dict()
+    w = state["backbone.conv1.weight"]
+    wide = torch.zeros(w.shape[0], 3 + render_channels, *w.shape[2:], dtype=w.dtype)
+    wide[:, :w.shape[1]] = w
+    state["backbone.conv1.weight"] = wide
+    out.load_state_dict(state)
+    return out.to(next(network.parameters()).device).train(network.training)

@@ -57,6 +57,7 @@ from .errors import PoseInputError
 from .hypotheses import coarse_rotations, initial_poses
 from .losses import coarse_loss, refiner_loss, symmetric_point_distance
 from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
+from .render_input import RENDER_INPUTS, layout_of, render_input_hwc
 from .samples import ObjectSample, PoseObjectSamples
 from .update import apply_refiner_update
 
@@ -79,6 +80,8 @@ class TrainConfig:
     source: str = "scenes"                      # scenes | synthetic | mixed (module docstring)
     synthetic_fraction: float = 0.5             # mixed: probability that a sample is synthetic
     backbone: str = "resnet34"                  # resnet34 | resnet18 | narrow
+    render_input: str = "rgb"                   # rgb | rgb+alpha | rgb+normals (render_input.py)
+    stem_pool: bool = True                      # False: no max-pool after the stem (networks.py)
     crop_size: tuple[int, int] = (64, 48)       # (width, height); MegaPose: 320 x 240
     crop_scale: float = 1.4                     # box growth of the crop camera
     batch_size: int = 16
@@ -127,6 +130,8 @@ class TrainConfig:
             raise PoseInputError(f"--renderer {self.renderer!r}: expected one of {RENDERERS}")
         if self.backbone not in BACKBONES:
             raise PoseInputError(f"--backbone {self.backbone!r}: expected one of {BACKBONES}")
+        if self.render_input not in RENDER_INPUTS:
+            raise PoseInputError(f"--render-input {self.render_input!r}: expected one of {list(RENDER_INPUTS)}")
         w, h = self.crop_size
         if w < 16 or h < 16:
             raise PoseInputError(f"--crop {w} {h}: expected at least 16 x 16 pixels")
@@ -268,10 +273,11 @@ class RenderCache:
 
 
 def render_crops(renderers: dict, obj_ids: list[int], K_crop: np.ndarray, T: np.ndarray, w: int, h: int,
-                 cache: RenderCache | None = None) -> np.ndarray:
-    """(B, h, w, 3) float32 renders: one render_batch call per object for the views not cached."""
+                 cache: RenderCache | None = None, channels: int = 3) -> np.ndarray:
+    """(B, h, w, channels) float32 network inputs (``render_input``'s layouts): one
+    render_batch call per object for the views not cached."""
     B = len(obj_ids)
-    rgb = np.zeros((B, h, w, 3), np.float32)
+    out = np.zeros((B, h, w, channels), np.float32)
     todo: dict[int, list[int]] = {}
     keys: list[bytes | None] = [None] * B
     for b, oid in enumerate(obj_ids):
@@ -279,21 +285,20 @@ def render_crops(renderers: dict, obj_ids: list[int], K_crop: np.ndarray, T: np.
             keys[b] = cache.key(oid, K_crop[b], T[b], w, h)
             hit = cache.get(keys[b])
             if hit is not None:
-                rgb[b] = hit
+                out[b] = hit
                 continue
         todo.setdefault(oid, []).append(b)
     for oid, idx in todo.items():
-        out = renderers[oid].render_batch(K_crop[idx], T[idx], w, h)
-        r = np.asarray(out["rgb"], dtype=np.float32)
-        rgb[idx] = r
+        r = render_input_hwc(renderers[oid].render_batch(K_crop[idx], T[idx], w, h), channels, K_crop[idx])
+        out[idx] = r
         if cache is not None:
             for j, b in enumerate(idx):
                 cache.put(keys[b], r[j].copy())
-    return rgb
+    return out
 
 
-def to_chw(rgb: np.ndarray, device: torch.device) -> torch.Tensor:
-    return torch.from_numpy(rgb).permute(0, 3, 1, 2).contiguous().to(device)
+def to_chw(x: np.ndarray, device: torch.device) -> torch.Tensor:
+    return torch.from_numpy(x).permute(0, 3, 1, 2).contiguous().to(device)
 
 
 # -- the trainer -------------------------------------------------------------------------------
@@ -342,6 +347,8 @@ class PoseTrainer:
         self.network = (network or new_network(cfg)).to(self.device)
         if cfg.stage == "refiner":  # record the scale in use (an --init network brings its own)
             cfg.xy_output_scale = self.network.xy_output_scale
+        # and its layout, so that --resume rebuilds the same network
+        cfg.render_input, cfg.stem_pool = layout_of(self.network.render_channels), self.network.stem_pool
         self.init_from = init_from
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=cfg.lr)
         self.rng = np.random.default_rng(cfg.seed)
@@ -447,7 +454,8 @@ class PoseTrainer:
             K_crop = crop_cameras(K, boxes, w, h, cfg.crop_scale)
             obs = batch["observe"](K_crop)
             timer.lap("other")
-            rend = to_chw(render_crops(self.renderers, batch["obj_ids"], K_crop, T, w, h, self.cache), dev)
+            rend = to_chw(render_crops(self.renderers, batch["obj_ids"], K_crop, T, w, h, self.cache,
+                                       self.network.render_channels), dev)
             timer.lap("render")
             out = self.network(obs, rend)
             T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
@@ -500,7 +508,8 @@ class PoseTrainer:
         obs = batch["observe"](K_crop).repeat_interleave(n, dim=0)
         obj_rep = [o for o in batch["obj_ids"] for _ in range(n)]
         timer.lap("other")
-        rend = to_chw(render_crops(self.renderers, obj_rep, np.repeat(K_crop, n, axis=0), T, w, h, self.cache), dev)
+        rend = to_chw(render_crops(self.renderers, obj_rep, np.repeat(K_crop, n, axis=0), T, w, h, self.cache,
+                                   self.network.render_channels), dev)
         timer.lap("render")
         logits = self.network(obs, rend)
         timer.lap("network")
@@ -617,10 +626,12 @@ class PoseTrainer:
 
 def new_network(cfg: TrainConfig) -> PoseNetwork:
     """The untrained network of ``cfg.stage`` (a refiner with its xy output scale)."""
+    channels = RENDER_INPUTS[cfg.render_input]
     if cfg.stage != "refiner":
-        return PoseNetwork(cfg.stage, cfg.backbone, render_channels=3)
+        return PoseNetwork(cfg.stage, cfg.backbone, render_channels=channels, stem_pool=cfg.stem_pool)
     scale = cfg.xy_output_scale if cfg.xy_output_scale is not None else default_xy_output_scale(cfg.crop_size[0])
-    return PoseNetwork(cfg.stage, cfg.backbone, render_channels=3, xy_output_scale=scale)
+    return PoseNetwork(cfg.stage, cfg.backbone, render_channels=channels, xy_output_scale=scale,
+                       stem_pool=cfg.stem_pool)
 
 
 def init_network(path: str | Path, stage: str) -> PoseNetwork:
