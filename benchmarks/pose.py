@@ -45,6 +45,7 @@ from nerfpose.pose.checkpoint import load_pose_checkpoint  # noqa: E402
 from nerfpose.pose.detections import load_inputs  # noqa: E402
 from nerfpose.pose.errors import PoseInputError  # noqa: E402
 from nerfpose.pose.estimation import PoseEstimator, estimate_dataset  # noqa: E402
+from nerfpose.pose.render_input import layout_of  # noqa: E402
 from nerfpose.pose.renderers import load_renderers  # noqa: E402
 from nerfpose.pose.samples import symmetry_matrices  # noqa: E402
 from nerfpose.pose.training import perturb_poses  # noqa: E402
@@ -84,6 +85,7 @@ def training_cost(ckpt_path: str | Path) -> dict:
     tail = ck.extra.get("history_tail") or []
     out = {"path": str(ck.path), "head": ck.head, "steps": ck.step, "renderer": ck.renderer_kind,
            "backbone": ck.network.config.get("backbone"), "crop_size": list(ck.crop_size),
+           "render_input": layout_of(ck.render_channels), "stem_pool": ck.network.stem_pool,
            "batch_size": ck.train_config.get("batch_size"), "logged_steps": len(tail)}
     for k in ("seconds", "render", "network", "other"):
         vals = [float(r[k]) for r in tail if k in r]
@@ -220,10 +222,13 @@ def markdown(res: dict) -> str:
             L.append(f"| {r} | {fam} | {m['n_targets']} | " + " | ".join(f"{100 * m[k]:.1f}" for k in METRICS)
                      + f" | {1e3 * m['render_per_hypothesis_s']:.2f} | {m['render_s']:.3f} | {m['network_s']:.3f} | {m['total_s']:.3f} |")
     L += ["", "### (d) Training cost (from the checkpoints' logs)", "",
-          "| Network | steps | backbone | crop | batch | s/step | render s/step | network s/step |", "|---|---|---|---|---|---|---|---|"]
+          "| Network | steps | backbone | input | crop | batch | s/step | render s/step | network s/step |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for t in res["training"]:
         f = lambda v: "?" if v is None else f"{v:.3f}"  # noqa: E731
-        L.append(f"| {t['head']} ({t['renderer']}) | {t['steps']} | {t['backbone']} | {t['crop_size'][0]}x{t['crop_size'][1]} | "
+        arch = t['backbone'] + ("" if t.get('stem_pool', True) else ", no stem pool")
+        L.append(f"| {t['head']} ({t['renderer']}) | {t['steps']} | {arch} | {t.get('render_input', 'rgb')} | "
+                 f"{t['crop_size'][0]}x{t['crop_size'][1]} | "
                  f"{t['batch_size']} | {f(t['seconds_s_per_step'])} | {f(t['render_s_per_step'])} | {f(t['network_s_per_step'])} |")
     return "\n".join(L) + "\n"
 

@@ -25,7 +25,7 @@ SMOKE = REPO / "manifests" / "smoke.yaml"
 # (most tests first) left test_experiment.py, 6 tests and the longest file, for last while the
 # other process idled. Only the wall time depends on this list; files not in it keep their order.
 FILE_SECONDS = {"test_experiment.py": 210, "test_nerf_train_all.py": 150, "test_nerf_train.py": 125,
-                "test_farm.py": 105, "test_scenes.py": 85, "test_scene_quality.py": 80, "test_pose_training.py": 55,
+                "test_farm.py": 105, "test_scenes.py": 85, "test_scene_quality.py": 80, "test_pose_training.py": 70,
                 "test_determinism.py": 55, "test_pose_renderers.py": 40, "test_render_settings.py": 35,
                 "test_user_meshes.py": 30, "test_manifest_libraries.py": 20, "test_diffuse.py": 18}
 
