@@ -40,6 +40,8 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
 
 
 def add_train_parser(verbs) -> None:
+    from .render_input import RENDER_INPUTS  # numpy only
+
     p = verbs.add_parser(
         "train", help="train the coarse or refiner network on a dataset's BOP scenes",
         description="Train (or, with --init, fine-tune) a pose network on the object instances of a split of "
@@ -81,12 +83,12 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--xy-output-scale", type=float, default=None,
                    help="refiner from scratch: crop pixels per unit of the network's raw image-plane outputs "
                    "(default crop width / 6.4, i.e. 10 at 64 px; 1 is the unscaled head of runs before it existed)")
-    p.add_argument("--render-input", default=None, choices=("rgb", "rgb+alpha", "rgb+normals"),
+    p.add_argument("--render-input", default=None, choices=tuple(RENDER_INPUTS),
                    help="what the network sees of a render besides the observed crop (default rgb; with --init the "
                    "earlier network's, or one with more channels, the new ones starting at zero weight)")
     p.add_argument("--no-stem-pool", action="store_true",
-                   help="no max-pool after the backbone's stem: feature maps twice as large each way, ~4x the "
-                   "network's compute (with --init, the earlier weights in the new layout)")
+                   help="no max-pool after the backbone's stem: feature maps twice as large each way, about twice "
+                   "the network's time (narrow, 64 x 48, CPU; with --init, the earlier weights in the new layout)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

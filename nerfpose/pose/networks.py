@@ -10,7 +10,8 @@ weights (none can be downloaded here): everything is trained from scratch.
 Backbones: ``resnet34`` (MegaPose's, default), ``resnet18``, and ``narrow`` for the CPU: the
 resnet18 layout (BasicBlocks, [2, 2, 2, 2]) at half the widths (32-64-128-256).
 ``stem_pool=False`` drops the stem's max-pool: every later feature map twice as large each way
-(the narrow network's last one 4 x 3 instead of 2 x 2 at 64 x 48), about four times the compute.
+(the narrow network's last one 4 x 3 instead of 2 x 2 at 64 x 48), about twice the network's
+time per step (measured: narrow, 64 x 48, one CPU thread; pose README).
 
 Fine-tuning into a different layout (``adapted``): a network given more rendered channels gets
 zero weights for them, so it starts as the earlier network; dropping the max-pool keeps every

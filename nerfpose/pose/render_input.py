@@ -22,7 +22,6 @@ neighbour on the object in either direction gets none (0).
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 RENDER_INPUTS = {"rgb": 3, "rgb+alpha": 4, "rgb+normals": 6}
 
@@ -100,6 +99,8 @@ def render_input_hwc(renders: dict, channels: int, K: np.ndarray) -> np.ndarray:
     return np.concatenate([rgb, normals], axis=-1)
 
 
-def render_input(renders: dict, channels: int, K: np.ndarray) -> torch.Tensor:
+def render_input(renders: dict, channels: int, K: np.ndarray) -> "torch.Tensor":
     """The same as ``render_input_hwc``, as the network's (B, C, h, w) float32 tensor."""
+    import torch  # here, so that the CLI's parser can read RENDER_INPUTS without torch
+
     return torch.from_numpy(render_input_hwc(renders, channels, K)).permute(0, 3, 1, 2).contiguous()
