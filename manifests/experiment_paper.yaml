@@ -97,7 +97,9 @@ execution:
   timeout_s: 86400
   retries: 2
 experiment:
-  pretrain: {split: pretrain, renderer: mesh, coarse_steps: 50000, refiner_steps: 50000}
+  # rendered normals beside the rendered RGB, as MegaPose's networks see a render (fine-tuning keeps
+  # them: it starts from these networks); at CPU scale they helped the refiner (pose README)
+  pretrain: {split: pretrain, renderer: mesh, coarse_steps: 50000, refiner_steps: 50000, render_input: rgb+normals}
   finetune: {split: train_pbr, renderer: nerf, coarse_steps: 20000, refiner_steps: 20000}
   test_split: test
   nerf: {steps: 20000}

@@ -42,7 +42,7 @@ def tiny_experiment() -> dict:
                    # one test image, one glass and one metal target: the estimates dominate this file's time
                    {**section, "split": "test", "objects": [11, 12], "objects_per_scene": [2, 2], "views_per_scene": 1}],
         "experiment": {"pretrain": {"split": "pretrain", "renderer": "mesh", "coarse_steps": 2, "refiner_steps": 2,
-                                    "source": "mixed", "lr_decay_at": [0.5]},
+                                    "source": "mixed", "lr_decay_at": [0.5], "render_input": "rgb+normals"},
                        "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1,
                                     "loss_scale": "balanced", "rotation_weight": 2.0},
                        "nerf": {"steps": 2}, "pose": {"backbone": "narrow", "crop": [32, 24], "batch_size": 2, "iterations": 1},
@@ -133,6 +133,12 @@ def test_every_artefact_exists_and_every_cell_is_computed_from_the_results(refer
         cfg = torch.load(out / "runs" / f"pretrain_{net}" / "checkpoint.pt", map_location="cpu", weights_only=False)["train_config"]
         assert cfg["lr_decay_steps"] == [1] and cfg["lr_decay"] == 0.1
     assert refiner["train_config"]["lr_decay_steps"] == []
+    # the pretrain stage's render input reaches both networks; fine-tuning, unset, keeps it (--init)
+    for stage in ("pretrain", "finetune"):
+        for net in ("coarse", "refiner"):
+            payload = torch.load(out / "runs" / f"{stage}_{net}" / "checkpoint.pt", map_location="cpu", weights_only=False)
+            assert payload["train_config"]["render_input"] == "rgb+normals", (stage, net)
+            assert payload["network_config"]["render_channels"] == 6, (stage, net)
 
 
 def _wait_for(cond, proc, timeout=300.0, what=""):
@@ -235,7 +241,14 @@ def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp
     data["experiment"]["finetune"]["lr_decay_at"] = [0.3, 0.6]  # both round to step 1 of 1
     res = experiment(write_manifest(tmp_path / "g.yaml", data), tmp_path / "g")
     assert res.returncode == 2 and "experiment.finetune.lr_decay_at" in res.stderr and "coarse_steps 1" in res.stderr
-    assert not any((tmp_path / d).exists() for d in ("a", "b", "c", "d", "e", "f", "g"))
+    data = tiny_experiment()
+    data["experiment"]["finetune"]["render_input"] = "rgb"  # fewer channels than the pretrained networks'
+    res = experiment(write_manifest(tmp_path / "h.yaml", data), tmp_path / "h")
+    assert res.returncode == 2 and "experiment.finetune.render_input" in res.stderr and "'rgb+normals'" in res.stderr
+    data["experiment"]["finetune"]["render_input"] = "normals"
+    res = experiment(write_manifest(tmp_path / "i.yaml", data), tmp_path / "i")
+    assert res.returncode == 2 and "experiment.finetune.render_input" in res.stderr and "'normals'" in res.stderr
+    assert not any((tmp_path / d).exists() for d in ("a", "b", "c", "d", "e", "f", "g", "h", "i"))
 
 
 def test_stage_keys_leave_unset_loss_fields_out():
@@ -253,6 +266,9 @@ def test_stage_keys_leave_unset_loss_fields_out():
     for net in ("coarse", "refiner"):
         assert decayed.key_inputs(net) == {**plain.key_inputs(net), "refiner_steps": 40, "lr_decay_at": (0.75,), "lr_decay": 0.1}
     assert decayed.decay_steps("coarse") == [75] and decayed.decay_steps("refiner") == [30]
+    normals = StageSpec("train_pbr", "nerf", 100, 100, render_input="rgb+normals")
+    for net in ("coarse", "refiner"):
+        assert normals.key_inputs(net) == {**plain.key_inputs(net), "render_input": "rgb+normals"}
 
 
 def test_dry_run_lists_done_steps_and_estimates_the_rest(reference, tmp_path, capsys):

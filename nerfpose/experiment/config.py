@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..pose.render_input import RENDER_INPUTS
 from ..spec.schema import SchemaError, load_dataclass
 
 
@@ -37,6 +38,9 @@ class StageSpec:
     # --lr-decay-steps`; pose README: a drop by 10 after the plateau); None: a constant rate
     lr_decay_at: tuple[float, ...] | None = None
     lr_decay: float = field(default=0.1, metadata={"gt": 0.0, "le": 1.0})
+    # what both networks see of a render (`pose train --render-input`); None: pose train's default
+    # (rgb), or, fine-tuning, the pretrained network's
+    render_input: str | None = None
 
     def check(self, path: str) -> None:
         if self.renderer not in ("mesh", "nerf"):
@@ -46,6 +50,9 @@ class StageSpec:
         if self.loss_scale not in (None, "diameter", "balanced", "metres"):
             raise SchemaError(f"{path}.loss_scale",
                               f"expected 'diameter', 'balanced' or 'metres', got {self.loss_scale!r}")
+        if self.render_input is not None and self.render_input not in RENDER_INPUTS:
+            raise SchemaError(f"{path}.render_input",
+                              f"expected one of {', '.join(map(repr, RENDER_INPUTS))}, got {self.render_input!r}")
         if self.lr_decay_at is not None:
             at = list(self.lr_decay_at)
             if not at or any(not 0.0 < f < 1.0 for f in at) or at != sorted(set(at)):
@@ -69,6 +76,8 @@ class StageSpec:
         unset = {k for k in ("loss_scale", "rotation_weight") if self.__dict__[k] is None or net != "refiner"}
         if self.lr_decay_at is None:
             unset |= {"lr_decay_at", "lr_decay"}
+        if self.render_input is None:
+            unset.add("render_input")
         return {k: v for k, v in self.__dict__.items() if k not in unset}
 
 
@@ -95,6 +104,16 @@ class ExperimentSpec:
     pose: PoseSpec = field(default_factory=PoseSpec)
     materials: tuple[str, ...] = ("glass", "metal")  # shader families reported apart
     overlay_images: int = field(default=4, metadata={"ge": 0})  # test images per configuration on the sheet
+
+    def check(self, path: str) -> None:
+        # fine-tuning starts from the pretrained networks (`pose train --init`), which carries their
+        # weights into as many rendered channels or more, never fewer
+        pre = RENDER_INPUTS[self.pretrain.render_input or "rgb"]
+        if self.finetune.render_input is not None and RENDER_INPUTS[self.finetune.render_input] < pre:
+            raise SchemaError(f"{path}.finetune.render_input",
+                              f"expected a layout with at least the {pre} rendered channels of pretrain.render_input "
+                              f"{self.pretrain.render_input!r} (fine-tuning starts from those networks), "
+                              f"got {self.finetune.render_input!r}")
 
 
 #: The paper's three rows: (name, renderer, trained networks).

@@ -127,6 +127,8 @@ def _pose_train(out: Path, dataset: Path, name: str, stage: StageSpec, net: str,
             cmd += ["--loss-scale", stage.loss_scale]
         if net == "refiner" and stage.rotation_weight is not None:
             cmd += ["--rotation-weight", str(stage.rotation_weight)]
+        if stage.render_input is not None:
+            cmd += ["--render-input", stage.render_input]
         if stage.lr_decay_at is not None:
             cmd += ["--lr-decay-steps", *map(str, stage.decay_steps(net)), "--lr-decay", str(stage.lr_decay)]
     _run_child(cmd, out / "logs" / f"{name}.log", name)
