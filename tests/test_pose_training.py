@@ -6,7 +6,8 @@
   learns those, not yet the general correction (see nerfpose/pose/README.md);
 - a coarse network's loss falls on a fixed batch, below the loss of the best constant guess;
 - a run checkpointed and resumed gives exactly the losses of the uninterrupted run;
-- ``--init`` starts from an earlier run's weights, with a new optimizer at step 0;
+- ``--init`` starts from an earlier run's weights, with a new optimizer at step 0, and keeps its
+  crop and refiner loss unless the command line names others;
 - bad input: one line naming it, exit 2, nothing written.
 """
 
@@ -169,6 +170,25 @@ def test_cli_init_into_normals_without_stem_pool_then_resume(data, tmp_path, cap
     capsys.readouterr()
     assert main(common + ["--init", str(wide), "--render-input", "rgb", "--steps", "0", "--out", str(tmp_path / "x")]) == 2
     assert "fewer channels" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_cli_init_keeps_the_earlier_crop_and_loss_unless_given(data, tmp_path):
+    """A fine-tune trains the problem the earlier network learnt: its crop and refiner loss carry
+    over when the command line does not name them, and options that are given win."""
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--renderer", "mesh", "--stage", "refiner",
+              "--batch-size", "2", "--quiet"]
+    crop = (CROP[0] + 8, CROP[1] + 6)  # not the default, so inheriting is visible
+    run = tmp_path / "earlier"
+    assert main(common + ["--backbone", "narrow", "--crop", str(crop[0]), str(crop[1]), "--loss-scale", "balanced",
+                          "--rotation-weight", "2", "--steps", "1", "--out", str(run)]) == 0
+    assert main(common + ["--init", str(run), "--steps", "0", "--out", str(tmp_path / "kept")]) == 0
+    kept = read_pose_payload(tmp_path / "kept")["train_config"]
+    assert tuple(kept["crop_size"]) == crop and kept["loss_scale"] == "balanced" and kept["rotation_weight"] == 2.0
+    assert main(common + ["--init", str(run), "--crop", str(CROP[0]), str(CROP[1]), "--loss-scale", "metres",
+                          "--steps", "0", "--out", str(tmp_path / "given")]) == 0
+    given = read_pose_payload(tmp_path / "given")["train_config"]
+    assert tuple(given["crop_size"]) == CROP and given["loss_scale"] == "metres" and given["rotation_weight"] == 2.0
 
 
 @pytest.mark.parametrize("case", ["split", "renderer", "stage", "init_stage", "init_file", "init_scale", "existing_run"])

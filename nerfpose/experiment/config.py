@@ -30,7 +30,8 @@ class StageSpec:
     # synthetic crops of the split's objects (DESIGN §7), or a mix (`pose train --source`)
     source: str = "scenes"
     synthetic_fraction: float = field(default=0.5, metadata={"ge": 0.0, "le": 1.0})
-    # refiner loss (`pose train --loss-scale / --rotation-weight`); None: pose train's default.
+    # refiner loss (`pose train --loss-scale / --rotation-weight`); None: pose train's default
+    # (fine-tuning: the pretrained refiner's, which --init carries over).
     # Unset fields stay out of the step keys, so experiments written before they existed keep theirs.
     loss_scale: str | None = None
     rotation_weight: float | None = field(default=None, metadata={"gt": 0.0})

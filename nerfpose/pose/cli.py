@@ -53,12 +53,13 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--renderer", required=True, help="mesh | nerf: what renders the network's inputs")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder (checkpoint.pt, config.json, summary.json)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--init", default=None, metavar="CKPT", help="start from the weights of this run (same stage; new optimizer, step 0)")
+    g.add_argument("--init", default=None, metavar="CKPT", help="start from the weights of this run (same stage; new optimizer, step 0; its backbone, render "
+                   "input, crop and, for the refiner, loss scale and rotation weight unless given)")
     g.add_argument("--resume", action="store_true", help="continue RUN/checkpoint.pt exactly (its config; a larger --steps/--minutes total extends it)")
     p.add_argument("--steps", type=int, default=None, help="total optimisation steps (default 1000 unless --minutes)")
     p.add_argument("--minutes", type=float, default=None, help="budget of training time, minutes (a total: with --resume the earlier runs' time counts)")
     p.add_argument("--backbone", default=None, help="resnet34 (default) | resnet18 | narrow")
-    p.add_argument("--crop", type=int, nargs=2, default=None, metavar=("W", "H"), help="crop size (default 64 48)")
+    p.add_argument("--crop", type=int, nargs=2, default=None, metavar=("W", "H"), help="crop size (default 64 48; with --init the earlier run's)")
     p.add_argument("--batch-size", type=int, default=None, help="object samples per step (default 16)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate after warm-up (default 1e-4)")
     p.add_argument("--warmup-steps", type=int, default=None, help="linear warm-up steps (default 100)")
@@ -77,9 +78,10 @@ def add_train_parser(verbs) -> None:
                    help="with --source mixed: probability that a sample is synthetic (default 0.5)")
     p.add_argument("--loss-scale", default=None, choices=("diameter", "balanced", "metres"),
                    help="refiner point distances in units of each object's diameter (default), balanced (rotation in "
-                   "the object's diameter, translation in the mean diameter of the split's objects) or in metres (MegaPose)")
+                   "the object's diameter, translation in the mean diameter of the split's objects) or in metres (MegaPose); with --init the earlier run's")
     p.add_argument("--rotation-weight", type=float, default=None,
-                   help="refiner: weight of the loss's rotation part, xy and depth weigh 1 (default 1)")
+                   help="refiner: weight of the loss's rotation part, xy and depth weigh 1 (default 1; with --init the "
+                   "earlier run's)")
     p.add_argument("--xy-output-scale", type=float, default=None,
                    help="refiner from scratch: crop pixels per unit of the network's raw image-plane outputs "
                    "(default crop width / 6.4, i.e. 10 at 64 px; 1 is the unscaled head of runs before it existed)")
@@ -190,6 +192,17 @@ def prepare_training(args):
         if cfg.stage == "refiner" and args.xy_output_scale is not None and args.xy_output_scale != init_scale:
             raise PoseInputError(f"--init {args.init}: its xy output scale is {init_scale:g}, "
                                  f"--xy-output-scale says {args.xy_output_scale:g}")
+        # what the earlier network learnt to see and to minimise carries over unless given: a
+        # fine-tune that fell back to the defaults would silently train another problem
+        earlier = init.train_config
+        if args.crop is None and earlier.get("crop_size"):
+            cfg.crop_size = tuple(int(v) for v in earlier["crop_size"])
+        if "crop_scale" in earlier:
+            cfg.crop_scale = float(earlier["crop_scale"])
+        if cfg.stage == "refiner":
+            for key, given in (("loss_scale", args.loss_scale), ("rotation_weight", args.rotation_weight)):
+                if given is None and key in earlier:
+                    setattr(cfg, key, earlier[key])
         network = init.network.train()
         init_layout = layout_of(network.render_channels)
         if args.render_input is None:
@@ -201,6 +214,7 @@ def prepare_training(args):
                                  f"{cfg.render_input} has fewer channels")
         if cfg.render_input != init_layout or cfg.stem_pool != network.stem_pool:
             network = adapted(network, RENDER_INPUTS[cfg.render_input], cfg.stem_pool)
+        cfg.validate()
     samples = PoseObjectSamples(cfg.dataset, split=cfg.split, min_visib_fract=cfg.min_visib_fract,
                                 min_box_px=cfg.min_box_px, n_points=cfg.n_points, scene_ids=cfg.scene_ids,
                                 seed=cfg.seed)
