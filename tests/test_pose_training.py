@@ -127,7 +127,7 @@ def test_resume_gives_the_uninterrupted_losses(data, tmp_path):
         assert torch.equal(v, second.network.state_dict()[k]), k
 
 
-def test_cli_resume_and_init(data, tmp_path):
+def test_cli_resume_and_init(data, tmp_path, capsys):
     root, _, _ = data
     common = ["pose", "train", "--dataset", str(root), "--renderer", "mesh", "--backbone", "narrow",
               "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet"]
@@ -137,6 +137,15 @@ def test_cli_resume_and_init(data, tmp_path):
     ck = load_pose_checkpoint(run, device="cpu", head="coarse")
     assert ck.step == 3 and ck.crop_size == CROP and ck.renderer_kind == "mesh"
     assert ck.dataset["root"] == str(Path(root).resolve())
+    # a setting that differs from the run's is refused, naming it, before anything is written
+    # (it used to be ignored silently: the run went on with its own)
+    before = (run / "checkpoint.pt").read_bytes()
+    capsys.readouterr()
+    assert main(common + ["--stage", "coarse", "--steps", "4", "--out", str(run), "--resume", "--lr", "0.01",
+                          "--no-augment"]) == 2
+    err = capsys.readouterr().err
+    assert "--lr 0.01 (the run's: 0.0001)" in err and "--no-augment" in err and len(err.strip().splitlines()) == 1
+    assert (run / "checkpoint.pt").read_bytes() == before
     # --init: the earlier weights, step 0 and an optimizer without state
     fine = tmp_path / "fine"
     assert main(common + ["--stage", "coarse", "--steps", "0", "--init", str(run), "--out", str(fine)]) == 0

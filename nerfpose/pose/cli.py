@@ -48,14 +48,14 @@ def add_train_parser(verbs) -> None:
                     "the dataset's BOP scenes, rendering its inputs with the mesh or NeRF renderer. RUN/ gets "
                     "checkpoint.pt, config.json and summary.json; --resume continues a run exactly.")
     p.add_argument("--dataset", required=True, metavar="OUT", help="dataset root (dataset.json, models/, <split>/)")
-    p.add_argument("--split", default="train_pbr", help="split of the training scenes (default train_pbr)")
+    p.add_argument("--split", default=None, help="split of the training scenes (default train_pbr)")
     p.add_argument("--stage", required=True, help="coarse | refiner")
     p.add_argument("--renderer", required=True, help="mesh | nerf: what renders the network's inputs")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder (checkpoint.pt, config.json, summary.json)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--init", default=None, metavar="CKPT", help="start from the weights of this run (same stage; new optimizer, step 0; its backbone, render "
                    "input, crop and, for the refiner, loss scale and rotation weight unless given)")
-    g.add_argument("--resume", action="store_true", help="continue RUN/checkpoint.pt exactly (its config; a larger --steps/--minutes total extends it)")
+    g.add_argument("--resume", action="store_true", help="continue RUN/checkpoint.pt exactly with its own settings (options that differ from them are refused; a larger --steps/--minutes total extends it, --device, --threads and --lr-decay-steps may change)")
     p.add_argument("--steps", type=int, default=None, help="total optimisation steps (default 1000 unless --minutes)")
     p.add_argument("--minutes", type=float, default=None, help="budget of training time, minutes (a total: with --resume the earlier runs' time counts)")
     p.add_argument("--backbone", default=None, help="resnet34 (default) | resnet18 | narrow")
@@ -102,11 +102,40 @@ def _error(msg: str) -> int:
     return 2
 
 
+# Options that set what a run trains (TrainConfig fields), which --resume takes from the checkpoint:
+# a differing value would be ignored silently, so it is refused instead. --steps/--minutes,
+# --device, --threads and the lr decay steps may change on resume.
+_RESUME_FIXED = {"split": "split", "backbone": "backbone", "batch_size": "batch_size", "lr": "lr", "seed": "seed",
+                 "warmup_steps": "warmup_steps", "checkpoint_every": "checkpoint_every", "source": "source",
+                 "synthetic_fraction": "synthetic_fraction", "loss_scale": "loss_scale",
+                 "rotation_weight": "rotation_weight", "xy_output_scale": "xy_output_scale",
+                 "render_input": "render_input", "crop": "crop_size", "scenes": "scene_ids"}
+
+
+def resume_conflicts(args, cfg) -> list[str]:
+    """The given options whose values differ from the resumed run's config, as 'OPTION X (the run's: Y)'."""
+    out = []
+    for arg, field in _RESUME_FIXED.items():
+        given = getattr(args, arg)
+        if given is None:
+            continue
+        saved = getattr(cfg, field)
+        same = (list(given) == list(saved)) if isinstance(given, (list, tuple)) and saved is not None else given == saved
+        if not same:
+            shown = " ".join(map(str, given)) if isinstance(given, (list, tuple)) else given
+            out.append(f"--{arg.replace('_', '-')} {shown} (the run's: {saved})")
+    if args.no_augment and cfg.augment:
+        out.append("--no-augment (the run augments)")
+    if args.no_stem_pool and cfg.stem_pool:
+        out.append("--no-stem-pool (the run's network has the max-pool)")
+    return out
+
+
 def train_config_from_args(args):
     """The TrainConfig an invocation asks for (defaults where an option is not given)."""
     from .training import TrainConfig
 
-    cfg = TrainConfig(dataset=str(args.dataset), split=args.split, stage=args.stage, renderer=args.renderer,
+    cfg = TrainConfig(dataset=str(args.dataset), split=args.split or "train_pbr", stage=args.stage, renderer=args.renderer,
                       nerf_root=args.nerf_root, scene_ids=args.scenes)
     overrides = {"backbone": args.backbone, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
@@ -165,6 +194,10 @@ def prepare_training(args):
             raise PoseInputError(f"--resume: {ckpt} is a {cfg.stage} run, --stage says {args.stage}")
         if cfg.renderer != args.renderer:
             raise PoseInputError(f"--resume: {ckpt} was rendered with {cfg.renderer}, --renderer says {args.renderer}")
+        conflicts = resume_conflicts(args, cfg)
+        if conflicts:
+            raise PoseInputError(f"--resume: {ckpt} continues with its own settings; {', '.join(conflicts)} "
+                                 f"(repeat its values or leave them out; --init {run} starts a run with new ones)")
         if args.steps is not None or args.minutes is not None:
             cfg.steps, cfg.minutes = args.steps, args.minutes
         if args.device is not None:
