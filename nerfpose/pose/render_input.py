@@ -99,8 +99,14 @@ def render_input_hwc(renders: dict, channels: int, K: np.ndarray) -> np.ndarray:
     return np.concatenate([rgb, normals], axis=-1)
 
 
-def render_input(renders: dict, channels: int, K: np.ndarray) -> "torch.Tensor":
-    """The same as ``render_input_hwc``, as the network's (B, C, h, w) float32 tensor."""
+def to_chw(x: np.ndarray, device=None) -> "torch.Tensor":
+    """A (B, h, w, C) float32 array as the networks' (B, C, h, w) tensor, on ``device``."""
     import torch  # here, so that the CLI's parser can read RENDER_INPUTS without torch
 
-    return torch.from_numpy(render_input_hwc(renders, channels, K)).permute(0, 3, 1, 2).contiguous()
+    t = torch.from_numpy(x).permute(0, 3, 1, 2).contiguous()
+    return t if device is None else t.to(device)
+
+
+def render_input(renders: dict, channels: int, K: np.ndarray) -> "torch.Tensor":
+    """The same as ``render_input_hwc``, as the network's (B, C, h, w) float32 tensor."""
+    return to_chw(render_input_hwc(renders, channels, K))

@@ -57,7 +57,7 @@ from .errors import PoseInputError
 from .hypotheses import coarse_rotations, initial_poses
 from .losses import coarse_loss, refiner_loss, symmetric_point_distance
 from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
-from .render_input import RENDER_INPUTS, layout_of, render_input_hwc
+from .render_input import RENDER_INPUTS, layout_of, render_input_hwc, to_chw
 from .samples import ObjectSample, PoseObjectSamples
 from .update import apply_refiner_update
 
@@ -295,10 +295,6 @@ def render_crops(renderers: dict, obj_ids: list[int], K_crop: np.ndarray, T: np.
             for j, b in enumerate(idx):
                 cache.put(keys[b], r[j].copy())
     return out
-
-
-def to_chw(x: np.ndarray, device: torch.device) -> torch.Tensor:
-    return torch.from_numpy(x).permute(0, 3, 1, 2).contiguous().to(device)
 
 
 # -- the trainer -------------------------------------------------------------------------------
