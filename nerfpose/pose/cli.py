@@ -105,11 +105,10 @@ def _error(msg: str) -> int:
 # Options that set what a run trains (TrainConfig fields), which --resume takes from the checkpoint:
 # a differing value would be ignored silently, so it is refused instead. --steps/--minutes,
 # --device, --threads and the lr decay steps may change on resume.
-_RESUME_FIXED = {"split": "split", "backbone": "backbone", "batch_size": "batch_size", "lr": "lr", "seed": "seed",
-                 "warmup_steps": "warmup_steps", "checkpoint_every": "checkpoint_every", "source": "source",
-                 "synthetic_fraction": "synthetic_fraction", "loss_scale": "loss_scale",
-                 "rotation_weight": "rotation_weight", "xy_output_scale": "xy_output_scale",
-                 "render_input": "render_input", "crop": "crop_size", "scenes": "scene_ids"}
+_RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "lr", "seed", "warmup_steps",
+                                             "checkpoint_every", "source", "synthetic_fraction", "loss_scale",
+                                             "rotation_weight", "xy_output_scale", "render_input")},
+                 "crop": "crop_size", "scenes": "scene_ids"}  # argument name -> TrainConfig field
 
 
 def resume_conflicts(args, cfg) -> list[str]:
