@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -154,6 +155,14 @@ def test_cli_resume_and_init(data, tmp_path, capsys):
     assert payload["extra"]["init_from"] == str(run.resolve())
     for k, v in ck.network.state_dict().items():
         assert torch.equal(v, payload["network"][k]), k
+    # the stronger augmentation is a setting of the run: saved, kept on resume, refused on a run without it
+    strong = tmp_path / "strong"
+    assert main(common + ["--stage", "coarse", "--steps", "1", "--out", str(strong), "--strong-augment"]) == 0
+    assert json.loads((strong / "config.json").read_text())["augmentation"]["occlusion_p"] > 0
+    assert main(common + ["--stage", "coarse", "--steps", "2", "--out", str(strong), "--resume", "--strong-augment"]) == 0
+    capsys.readouterr()
+    assert main(common + ["--stage", "coarse", "--steps", "5", "--out", str(run), "--resume", "--strong-augment"]) == 2
+    assert "--strong-augment (the run's augmentation is the default)" in capsys.readouterr().err
 
 
 def test_cli_init_into_normals_without_stem_pool_then_resume(data, tmp_path, capsys):

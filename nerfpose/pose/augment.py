@@ -8,6 +8,12 @@ torchvision's ``transforms.v2.functional`` kernels on float tensors in [0, 1].
 The ranges are narrower than MegaPose's Pillow ones (brightness 0.1-6, contrast 0.2-50,
 sharpness 0-50): its images are 640 x 480 photographs of many objects; ours are small crops of
 glass and metal, whose few highlight pixels such factors would wipe out.
+
+``AugmentConfig.strong()`` adds hue and saturation shifts, pixel noise and occluding patches
+(CosyPose-style random erasing, filled from another image of the batch) over part of the object's
+box: glass shows the floor through it, so a refiner that fits its training floors generalises
+less than its training error says. Off by default; an operation with probability 0 draws nothing,
+so runs saved before these existed draw the same stream.
 """
 
 from __future__ import annotations
@@ -31,6 +37,24 @@ class AugmentConfig:
     blur_p: float = 0.4
     blur_sigma: tuple[float, float] = (0.1, 1.2)   # pixels of the augmented image
     blur_kernel: int = 5
+    # off unless asked for (strong())
+    hue_p: float = 0.0
+    hue: tuple[float, float] = (-0.05, 0.05)          # fraction of the hue circle
+    saturation_p: float = 0.0
+    saturation: tuple[float, float] = (0.5, 1.5)
+    noise_p: float = 0.0
+    noise_sigma: tuple[float, float] = (0.0, 0.03)   # std of per-pixel Gaussian noise, in [0, 1] units
+    occlusion_p: float = 0.0
+    occlusion_size: tuple[float, float] = (0.2, 0.5)  # patch side as a fraction of the box's side
+
+    @classmethod
+    def strong(cls) -> "AugmentConfig":
+        """The default operations plus hue, saturation, noise and occluding patches."""
+        return cls(hue_p=0.5, saturation_p=0.5, noise_p=0.5, occlusion_p=0.3)
+
+    @property
+    def is_strong(self) -> bool:
+        return self.hue_p > 0 or self.saturation_p > 0 or self.noise_p > 0 or self.occlusion_p > 0
 
 
 def _uniform(gen: torch.Generator, lo_hi: tuple[float, float]) -> float:
@@ -59,5 +83,37 @@ def augment_images(images: torch.Tensor, gen: torch.Generator, cfg: AugmentConfi
             img = TF.adjust_sharpness(img, s)
         if u[3] < cfg.blur_p:
             img = TF.gaussian_blur(img, [cfg.blur_kernel, cfg.blur_kernel], [sigma, sigma])
+        if cfg.hue_p > 0 and float(torch.rand((), generator=gen)) < cfg.hue_p:
+            img = TF.adjust_hue(img.clamp(0.0, 1.0), _uniform(gen, cfg.hue))
+        if cfg.saturation_p > 0 and float(torch.rand((), generator=gen)) < cfg.saturation_p:
+            img = TF.adjust_saturation(img, _uniform(gen, cfg.saturation))
+        if cfg.noise_p > 0 and float(torch.rand((), generator=gen)) < cfg.noise_p:
+            img = img + _uniform(gen, cfg.noise_sigma) * torch.randn(img.shape, generator=gen)
         out.append(img.clamp(0.0, 1.0))
     return torch.stack(out)
+
+
+def occlude_images(images: torch.Tensor, boxes, gen: torch.Generator, cfg: AugmentConfig) -> torch.Tensor:
+    """``images`` (B, 3, H, W) with, for each image with probability ``occlusion_p``, one rectangle
+    over part of its object's box ``boxes[i]`` (x0, y0, x1, y1, pixels) replaced by the same window of
+    another image of the batch (a textured occluder, not a flat colour the network could learn to
+    ignore). With a batch of one image the window comes from that image mirrored."""
+    if cfg.occlusion_p <= 0:
+        return images
+    out = images.clone()
+    n, _, H, W = images.shape
+    for i in range(n):
+        if float(torch.rand((), generator=gen)) >= cfg.occlusion_p:
+            continue
+        x0, y0, x1, y1 = (float(v) for v in boxes[i])
+        bw, bh = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
+        pw, ph = _uniform(gen, cfg.occlusion_size) * bw, _uniform(gen, cfg.occlusion_size) * bh
+        cx, cy = x0 + bw * float(torch.rand((), generator=gen)), y0 + bh * float(torch.rand((), generator=gen))
+        c0, c1 = int(max(0, round(cx - pw / 2))), int(min(W, round(cx + pw / 2)))
+        r0, r1 = int(max(0, round(cy - ph / 2))), int(min(H, round(cy + ph / 2)))
+        j = int(torch.randint(n - 1, (), generator=gen)) if n > 1 else 0
+        j = j + (j >= i) if n > 1 else i
+        src = images[j] if j != i else images[i].flip(-1)
+        if c1 > c0 and r1 > r0:
+            out[i, :, r0:r1, c0:c1] = src[:, r0:r1, c0:c1]
+    return out

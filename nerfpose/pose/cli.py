@@ -93,6 +93,8 @@ def add_train_parser(verbs) -> None:
                    "the network's time (narrow, 64 x 48, CPU; with --init, the earlier weights in the new layout)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
+    p.add_argument("--strong-augment", action="store_true",
+                   help="also hue, saturation, pixel noise and occluding patches over the object (augment.py)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_train_cli)
 
@@ -125,6 +127,8 @@ def resume_conflicts(args, cfg) -> list[str]:
             out.append(f"--{arg.replace('_', '-')} {shown} (the run's: {saved})")
     if args.no_augment and cfg.augment:
         out.append("--no-augment (the run augments)")
+    if args.strong_augment and not cfg.augmentation.is_strong:
+        out.append("--strong-augment (the run's augmentation is the default)")
     if args.no_stem_pool and cfg.stem_pool:
         out.append("--no-stem-pool (the run's network has the max-pool)")
     return out
@@ -149,6 +153,10 @@ def train_config_from_args(args):
             setattr(cfg, k, v)
     if args.no_augment:
         cfg.augment = False
+    if args.strong_augment:
+        from .augment import AugmentConfig
+
+        cfg.augmentation = AugmentConfig.strong()
     if args.no_stem_pool:
         cfg.stem_pool = False
     if args.steps is not None or args.minutes is not None:

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .augment import AugmentConfig, augment_images
+from .augment import AugmentConfig, augment_images, occlude_images
 from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device, save_pose_checkpoint
 from .crops import crop_cameras, crop_images, project_boxes
 from .errors import PoseInputError
@@ -160,6 +160,8 @@ class TrainConfig:
                                  "expected increasing step numbers >= 1")
         if not 0.0 < self.lr_decay <= 1.0:
             raise PoseInputError(f"--lr-decay {self.lr_decay}: expected a factor in (0, 1]")
+        if not self.augment and self.augmentation.is_strong:
+            raise PoseInputError("--strong-augment with --no-augment: choose one")
         if self.n_hypotheses < 2:
             raise PoseInputError(f"n_hypotheses {self.n_hypotheses}: expected >= 2 (one positive, negatives)")
 
@@ -397,6 +399,7 @@ class PoseTrainer:
         images = torch.stack([self.samples.image(s.image) for s in items]) if items else None
         if augment and items:
             images = augment_images(images, self.aug_gen, self.cfg.augmentation)
+            images = occlude_images(images, [s.box for s in items], self.aug_gen, self.cfg.augmentation)
         scenes = self.synthetic.draw(n_synthetic, self.rng) if n_synthetic else []
         items = items + [sc.as_object_sample() for sc in scenes]
         obj_ids = [s.obj_id for s in items]
