@@ -111,9 +111,11 @@ def occlude_images(images: torch.Tensor, boxes, gen: torch.Generator, cfg: Augme
         cx, cy = x0 + bw * float(torch.rand((), generator=gen)), y0 + bh * float(torch.rand((), generator=gen))
         c0, c1 = int(max(0, round(cx - pw / 2))), int(min(W, round(cx + pw / 2)))
         r0, r1 = int(max(0, round(cy - ph / 2))), int(min(H, round(cy + ph / 2)))
-        j = int(torch.randint(n - 1, (), generator=gen)) if n > 1 else 0
-        j = j + (j >= i) if n > 1 else i
-        src = images[j] if j != i else images[i].flip(-1)
+        if n > 1:
+            j = int(torch.randint(n - 1, (), generator=gen))
+            src = images[j + (j >= i)]  # any image but this one
+        else:
+            src = images[i].flip(-1)
         if c1 > c0 and r1 > r0:
             out[i, :, r0:r1, c0:c1] = src[:, r0:r1, c0:c1]
     return out
