@@ -86,6 +86,8 @@ def training_cost(ckpt_path: str | Path) -> dict:
     out = {"path": str(ck.path), "head": ck.head, "steps": ck.step, "renderer": ck.renderer_kind,
            "backbone": ck.network.config.get("backbone"), "crop_size": list(ck.crop_size),
            "render_input": layout_of(ck.render_channels), "stem_pool": ck.network.stem_pool,
+           "render_views": int(getattr(ck.network, "render_views", 1)),
+           "view_angle_deg": ck.train_config.get("view_angle_deg"),
            "batch_size": ck.train_config.get("batch_size"), "logged_steps": len(tail)}
     for k in ("seconds", "render", "network", "other"):
         vals = [float(r[k]) for r in tail if k in r]
@@ -227,7 +229,9 @@ def markdown(res: dict) -> str:
     for t in res["training"]:
         f = lambda v: "?" if v is None else f"{v:.3f}"  # noqa: E731
         arch = t['backbone'] + ("" if t.get('stem_pool', True) else ", no stem pool")
-        L.append(f"| {t['head']} ({t['renderer']}) | {t['steps']} | {arch} | {t.get('render_input', 'rgb')} | "
+        views = t.get('render_views', 1)
+        shown = t.get('render_input', 'rgb') + ("" if views == 1 else f", {views} views {t.get('view_angle_deg'):g} deg")
+        L.append(f"| {t['head']} ({t['renderer']}) | {t['steps']} | {arch} | {shown} | "
                  f"{t['crop_size'][0]}x{t['crop_size'][1]} | "
                  f"{t['batch_size']} | {f(t['seconds_s_per_step'])} | {f(t['render_s_per_step'])} | {f(t['network_s_per_step'])} |")
     return "\n".join(L) + "\n"

@@ -9,6 +9,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py and 
                         [--threads T] [--nerf-root DIR] [--scenes ID ...] [--checkpoint-every N] [--quiet]
                         [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|balanced|metres] [--rotation-weight W]
                         [--render-input rgb|rgb+alpha|rgb+normals] [--no-stem-pool]
+                        [--render-views 1|3|5] [--view-angle DEG]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
 unknown renderer, an existing run without --resume) is one line naming it and exit code 2, before
@@ -91,6 +92,12 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--no-stem-pool", action="store_true",
                    help="no max-pool after the backbone's stem: feature maps twice as large each way, about twice "
                    "the network's time (narrow, 64 x 48, CPU; with --init, the earlier weights in the new layout)")
+    p.add_argument("--render-views", type=int, default=None, choices=(1, 3, 5),
+                   help="refiner: renders per iteration, the estimate and turned copies of it (views.py; default 1; "
+                   "with --init the earlier network's, or more, the new views starting at zero weight)")
+    p.add_argument("--view-angle", type=float, default=None, metavar="DEG",
+                   help="refiner with --render-views 3 or 5: how far the extra views turn the estimate about the "
+                   "camera's y and x axes (default 15; MegaPose's views are 45 apart)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--strong-augment", action="store_true",
@@ -109,8 +116,8 @@ def _error(msg: str) -> int:
 # --device, --threads and the lr decay steps may change on resume.
 _RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "lr", "seed", "warmup_steps",
                                              "checkpoint_every", "source", "synthetic_fraction", "loss_scale",
-                                             "rotation_weight", "xy_output_scale", "render_input")},
-                 "crop": "crop_size", "scenes": "scene_ids"}  # argument name -> TrainConfig field
+                                             "rotation_weight", "xy_output_scale", "render_input", "render_views")},
+                 "crop": "crop_size", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
 
 
 def resume_conflicts(args, cfg) -> list[str]:
@@ -146,7 +153,8 @@ def train_config_from_args(args):
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
                  "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,
-                 "render_input": args.render_input,
+                 "render_input": args.render_input, "render_views": args.render_views,
+                 "view_angle_deg": args.view_angle,
                  "crop_size": tuple(args.crop) if args.crop else None}
     for k, v in overrides.items():
         if v is not None:
@@ -252,8 +260,16 @@ def prepare_training(args):
         if RENDER_INPUTS[cfg.render_input] < network.render_channels:
             raise PoseInputError(f"--init {args.init}: its network sees {init_layout}, --render-input "
                                  f"{cfg.render_input} has fewer channels")
-        if cfg.render_input != init_layout or cfg.stem_pool != network.stem_pool:
-            network = adapted(network, RENDER_INPUTS[cfg.render_input], cfg.stem_pool)
+        if args.render_views is None:
+            cfg.render_views = network.render_views
+        if args.view_angle is None and "view_angle_deg" in earlier:
+            cfg.view_angle_deg = float(earlier["view_angle_deg"])
+        if cfg.render_views < network.render_views:
+            raise PoseInputError(f"--init {args.init}: its network sees {network.render_views} views, "
+                                 f"--render-views {cfg.render_views} is fewer")
+        if (cfg.render_input != init_layout or cfg.stem_pool != network.stem_pool
+                or cfg.render_views != network.render_views):
+            network = adapted(network, RENDER_INPUTS[cfg.render_input], cfg.stem_pool, cfg.render_views)
         cfg.validate()
     samples = PoseObjectSamples(cfg.dataset, split=cfg.split, min_visib_fract=cfg.min_visib_fract,
                                 min_box_px=cfg.min_box_px, n_points=cfg.n_points, scene_ids=cfg.scene_ids,

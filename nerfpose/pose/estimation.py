@@ -33,8 +33,9 @@ import torch
 from . import crops, hypotheses
 from .checkpoint import PoseCheckpoint
 from .errors import PoseInputError
-from .render_input import layout_of, render_input
+from .render_input import layout_of, render_input, render_input_hwc, to_chw
 from .update import apply_refiner_update
+from .views import model_centres, stack_views, view_poses
 
 
 @dataclass
@@ -171,6 +172,21 @@ class PoseEstimator:
         logits = self._network(ck, observed, render_input(renders, ck.render_channels, K_all), tm)
         return T, logits.float().cpu().numpy()
 
+    def _refiner_input(self, obj_id: int, K_crop: np.ndarray, T: np.ndarray, tm: Timings) -> torch.Tensor:
+        """The refiner's rendered input at the estimate T (1, 4, 4): one render, or its views."""
+        ck = self.refiner
+        w, h = ck.crop_size
+        V = int(getattr(ck.network, "render_views", 1))
+        if V == 1:
+            renders, _ = self._render(obj_id, K_crop, T, w, h, tm)
+            return render_input(renders, ck.render_channels, K_crop)
+        angle = float(ck.train_config.get("view_angle_deg", 15.0))
+        T_views = view_poses(T, model_centres(self.points[int(obj_id)]), V, angle).reshape(-1, 4, 4)
+        K_views = np.repeat(K_crop, V, axis=0)
+        renders, _ = self._render(obj_id, K_views, T_views, w, h, tm)
+        x = stack_views(render_input_hwc(renders, ck.render_channels, K_views), V)
+        return to_chw(x)
+
     @torch.no_grad()
     def refine_pose(self, image: torch.Tensor, K: np.ndarray, obj_id: int, T_init: np.ndarray,
                     tm: Timings, iterations: int | None = None, trace: list | None = None) -> np.ndarray:
@@ -189,8 +205,7 @@ class PoseEstimator:
                 tm.per_iteration.append({"stopped": "pose behind the camera"})
                 break
             observed = crops.crop_images(image, K[None], K_crop, w, h)
-            renders, _ = self._render(obj_id, K_crop, T, w, h, tm)
-            out = self._network(ck, observed, render_input(renders, ck.render_channels, K_crop), tm)
+            out = self._network(ck, observed, self._refiner_input(obj_id, K_crop, T, tm), tm)
             T_new = apply_refiner_update(torch.from_numpy(T), torch.from_numpy(K_crop), out.double().cpu())
             T = T_new.numpy().copy()  # detached: the next iteration starts from plain numbers
             if trace is not None:

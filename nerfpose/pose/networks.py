@@ -17,6 +17,10 @@ Fine-tuning into a different layout (``adapted``): a network given more rendered
 zero weights for them, so it starts as the earlier network; dropping the max-pool keeps every
 weight (convolutions do not depend on the map size) and changes what the filters see.
 
+Several rendered views (``render_views``, refiner only; ``views.py``): the renders at the estimate
+and at turned copies of it are stacked in channels, view 0 first, so the first convolution takes
+3 + ``render_channels`` x ``render_views`` channels; ``render_channels`` stays what one view has.
+
 The refiner's image-plane outputs are the linear head's two numbers times ``xy_output_scale``
 (crop pixels per unit). Why: the update's targets differ in size by two orders (6D rotation
 entries ~0.3, log depth ratio ~0.05, image-plane shift 2-30 crop pixels at 64 x 48), and Adam
@@ -76,7 +80,7 @@ class PoseNetwork(nn.Module):
     """forward(observed (B, 3, h, w), rendered (B, C, h, w)) -> (B,) logits or (B, 9)."""
 
     def __init__(self, head: str, backbone: str = "resnet34", render_channels: int = 3,
-                 xy_output_scale: float = 1.0, stem_pool: bool = True) -> None:
+                 xy_output_scale: float = 1.0, stem_pool: bool = True, render_views: int = 1) -> None:
         super().__init__()
         if head not in HEAD_OUTPUTS:
             raise ValueError(f"head: expected one of {sorted(HEAD_OUTPUTS)}, got {head!r}")
@@ -90,13 +94,18 @@ class PoseNetwork(nn.Module):
             raise ValueError(f"xy_output_scale: only the refiner has xy outputs (head {head!r}, got {xy_output_scale!r})")
         if not isinstance(stem_pool, bool):
             raise ValueError(f"stem_pool: expected true or false, got {stem_pool!r}")
+        if isinstance(render_views, bool) or not isinstance(render_views, int) or render_views < 1:
+            raise ValueError(f"render_views: expected a positive integer, got {render_views!r}")
+        if head != "refiner" and render_views != 1:
+            raise ValueError(f"render_views: only the refiner sees several views (head {head!r}, got {render_views})")
         self.head_kind, self.backbone_name, self.render_channels = head, backbone, render_channels
         self.xy_output_scale = float(xy_output_scale)
         self.stem_pool = stem_pool
+        self.render_views = render_views
 
         net = _make_backbone(backbone)
         old = net.conv1
-        net.conv1 = nn.Conv2d(3 + render_channels, old.out_channels, kernel_size=old.kernel_size,
+        net.conv1 = nn.Conv2d(3 + render_channels * render_views, old.out_channels, kernel_size=old.kernel_size,
                               stride=old.stride, padding=old.padding, bias=False)
         nn.init.kaiming_normal_(net.conv1.weight, mode="fan_out", nonlinearity="relu")
         n_features = net.fc.in_features
@@ -118,12 +127,15 @@ class PoseNetwork(nn.Module):
             cfg["xy_output_scale"] = self.xy_output_scale
         if not self.stem_pool:  # absent for the default, so older configs read the same
             cfg["stem_pool"] = False
+        if self.render_views != 1:  # likewise
+            cfg["render_views"] = self.render_views
         return cfg
 
     @classmethod
     def from_config(cls, config: dict) -> "PoseNetwork":
         # refiners saved before xy_output_scale existed had scale 1 (the constructor's default)
-        unknown = sorted(set(config) - {"head", "backbone", "render_channels", "xy_output_scale", "stem_pool"})
+        unknown = sorted(set(config) - {"head", "backbone", "render_channels", "xy_output_scale", "stem_pool",
+                                        "render_views"})
         if unknown:
             raise ValueError(f"network config: unknown key {unknown[0]!r}")
         return cls(**config)
@@ -131,8 +143,9 @@ class PoseNetwork(nn.Module):
     def forward(self, observed: torch.Tensor, rendered: torch.Tensor) -> torch.Tensor:
         if observed.ndim != 4 or observed.shape[1] != 3:
             raise ValueError(f"observed: expected (B, 3, h, w), got {tuple(observed.shape)}")
-        if rendered.ndim != 4 or rendered.shape[1] != self.render_channels:
-            raise ValueError(f"rendered: expected (B, {self.render_channels}, h, w), got {tuple(rendered.shape)}")
+        c = self.render_channels * self.render_views
+        if rendered.ndim != 4 or rendered.shape[1] != c:
+            raise ValueError(f"rendered: expected (B, {c}, h, w), got {tuple(rendered.shape)}")
         if observed.shape[0] != rendered.shape[0] or observed.shape[2:] != rendered.shape[2:]:
             raise ValueError(f"observed {tuple(observed.shape)} and rendered {tuple(rendered.shape)}: "
                              "expected the same batch size and crop size")
@@ -144,17 +157,27 @@ class PoseNetwork(nn.Module):
         return out
 
 
-def adapted(network: PoseNetwork, render_channels: int, stem_pool: bool) -> PoseNetwork:
-    """``network``'s weights in a network with ``render_channels`` rendered channels (at least
-    as many: the new ones start at zero weight) and the stem's max-pool on or off."""
+def adapted(network: PoseNetwork, render_channels: int, stem_pool: bool, render_views: int | None = None) -> PoseNetwork:
+    """``network``'s weights in a network with ``render_channels`` rendered channels per view and
+    ``render_views`` views (default the network's; at least as many of each: the new channels and
+    views start at zero weight, so the result computes what ``network`` did) and the stem's
+    max-pool on or off."""
+    views = network.render_views if render_views is None else int(render_views)
     if render_channels < network.render_channels:
         raise ValueError(f"render_channels {render_channels}: fewer than the network's {network.render_channels}")
+    if views < network.render_views:
+        raise ValueError(f"render_views {views}: fewer than the network's {network.render_views}")
     cfg = dict(network.config, render_channels=render_channels, stem_pool=stem_pool)
+    if views != 1:
+        cfg["render_views"] = views
     out = PoseNetwork(**cfg)
     state = network.state_dict()
     w = state["backbone.conv1.weight"]
-    wide = torch.zeros(w.shape[0], 3 + render_channels, *w.shape[2:], dtype=w.dtype)
-    wide[:, :w.shape[1]] = w
+    c_old = network.render_channels
+    wide = torch.zeros(w.shape[0], 3 + render_channels * views, *w.shape[2:], dtype=w.dtype)
+    wide[:, :3] = w[:, :3]  # the observed crop
+    for v in range(network.render_views):  # each earlier view's channels at its place in the new layout
+        wide[:, 3 + v * render_channels:3 + v * render_channels + c_old] = w[:, 3 + v * c_old:3 + (v + 1) * c_old]
     state["backbone.conv1.weight"] = wide
     out.load_state_dict(state)
     return out.to(next(network.parameters()).device).train(network.training)

@@ -60,6 +60,7 @@ from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
 from .render_input import RENDER_INPUTS, layout_of, render_input_hwc, to_chw
 from .samples import ObjectSample, PoseObjectSamples
 from .update import apply_refiner_update
+from .views import RENDER_VIEWS, model_centres, stack_views, view_poses
 
 STAGES = ("coarse", "refiner")
 SOURCES = ("scenes", "synthetic", "mixed")
@@ -82,6 +83,8 @@ class TrainConfig:
     backbone: str = "resnet34"                  # resnet34 | resnet18 | narrow
     render_input: str = "rgb"                   # rgb | rgb+alpha | rgb+normals (render_input.py)
     stem_pool: bool = True                      # False: no max-pool after the stem (networks.py)
+    render_views: int = 1                       # refiner: renders per iteration, 1 | 3 | 5 (views.py)
+    view_angle_deg: float = 15.0                # how far the extra views turn the estimate (MegaPose's: 45)
     crop_size: tuple[int, int] = (64, 48)       # (width, height); MegaPose: 320 x 240
     crop_scale: float = 1.4                     # box growth of the crop camera
     batch_size: int = 16
@@ -132,6 +135,12 @@ class TrainConfig:
             raise PoseInputError(f"--backbone {self.backbone!r}: expected one of {BACKBONES}")
         if self.render_input not in RENDER_INPUTS:
             raise PoseInputError(f"--render-input {self.render_input!r}: expected one of {list(RENDER_INPUTS)}")
+        if self.render_views not in RENDER_VIEWS:
+            raise PoseInputError(f"--render-views {self.render_views}: expected one of {RENDER_VIEWS}")
+        if self.render_views != 1 and self.stage != "refiner":
+            raise PoseInputError(f"--render-views {self.render_views}: only the refiner sees several views")
+        if not 0.0 < self.view_angle_deg <= 90.0:
+            raise PoseInputError(f"--view-angle {self.view_angle_deg}: expected an angle in (0, 90] degrees")
         w, h = self.crop_size
         if w < 16 or h < 16:
             raise PoseInputError(f"--crop {w} {h}: expected at least 16 x 16 pixels")
@@ -347,6 +356,7 @@ class PoseTrainer:
             cfg.xy_output_scale = self.network.xy_output_scale
         # and its layout, so that --resume rebuilds the same network
         cfg.render_input, cfg.stem_pool = layout_of(self.network.render_channels), self.network.stem_pool
+        cfg.render_views = self.network.render_views
         self.init_from = init_from
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=cfg.lr)
         self.rng = np.random.default_rng(cfg.seed)
@@ -453,8 +463,7 @@ class PoseTrainer:
             K_crop = crop_cameras(K, boxes, w, h, cfg.crop_scale)
             obs = batch["observe"](K_crop)
             timer.lap("other")
-            rend = to_chw(render_crops(self.renderers, batch["obj_ids"], K_crop, T, w, h, self.cache,
-                                       self.network.render_channels), dev)
+            rend = to_chw(self.render_estimates(batch, K_crop, T), dev)
             timer.lap("render")
             out = self.network(obs, rend)
             T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
@@ -465,6 +474,18 @@ class PoseTrainer:
             T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
             timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
+
+    def render_estimates(self, batch: dict, K_crop: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """(B, h, w, C x views) refiner input: the renders at the estimates T and, with several
+        ``render_views``, at their turned copies (views.py), all at the crop cameras K_crop."""
+        w, h = self.cfg.crop_size
+        V, C = self.network.render_views, self.network.render_channels
+        if V == 1:
+            return render_crops(self.renderers, batch["obj_ids"], K_crop, T, w, h, self.cache, C)
+        T_views = view_poses(T, model_centres(batch["points"]), V, self.cfg.view_angle_deg).reshape(-1, 4, 4)
+        obj_rep = [o for o in batch["obj_ids"] for _ in range(V)]
+        x = render_crops(self.renderers, obj_rep, np.repeat(K_crop, V, axis=0), T_views, w, h, self.cache, C)
+        return stack_views(x, V)
 
     def refiner_loss_for(self, idx: list[int], timer: StepTimer, n_synthetic: int = 0) -> torch.Tensor:
         batch = self.batch_inputs(idx, self.cfg.augment, n_synthetic)
@@ -630,7 +651,7 @@ def new_network(cfg: TrainConfig) -> PoseNetwork:
         return PoseNetwork(cfg.stage, cfg.backbone, render_channels=channels, stem_pool=cfg.stem_pool)
     scale = cfg.xy_output_scale if cfg.xy_output_scale is not None else default_xy_output_scale(cfg.crop_size[0])
     return PoseNetwork(cfg.stage, cfg.backbone, render_channels=channels, xy_output_scale=scale,
-                       stem_pool=cfg.stem_pool)
+                       stem_pool=cfg.stem_pool, render_views=cfg.render_views)
 
 
 def init_network(path: str | Path, stage: str) -> PoseNetwork:
