@@ -16,7 +16,10 @@ origin), axes in the camera frame (x right, y down):
   about its x axis (it tilts towards or away from the camera);
 - 5: the estimate, then ``±angle`` about y and ``±angle`` about x.
 
-All views are rendered at the same crop camera as the estimate.
+All views are rendered at the same crop camera as the estimate. The centre comes from the model
+points at hand (training: the 500 surface samples; estimation: the mesh vertices): on the default
+objects the two agree within 0.5 mm (wine glass, 196 mm across), which moves a view by far less
+than a crop pixel.
 """
 
 from __future__ import annotations
