@@ -196,3 +196,5 @@ def test_cli_render_views_saved_resumed_and_refused_where_it_cannot_apply(smoke_
     assert main(common + ["--stage", "refiner", "--init", str(views), "--render-views", "1", "--steps", "0",
                           "--out", str(tmp_path / "f")]) == 2
     assert "fewer" in capsys.readouterr().err and not (tmp_path / "f").exists()
+    assert main(common + ["--stage", "refiner", "--view-angle", "30", "--steps", "1", "--out", str(tmp_path / "a")]) == 2
+    assert "--view-angle 30: the refiner sees one view" in capsys.readouterr().err and not (tmp_path / "a").exists()

@@ -271,6 +271,8 @@ def prepare_training(args):
                 or cfg.render_views != network.render_views):
             network = adapted(network, RENDER_INPUTS[cfg.render_input], cfg.stem_pool, cfg.render_views)
         cfg.validate()
+    if args.view_angle is not None and cfg.render_views == 1:
+        raise PoseInputError(f"--view-angle {args.view_angle:g}: the refiner sees one view (give --render-views 3 or 5)")
     samples = PoseObjectSamples(cfg.dataset, split=cfg.split, min_visib_fract=cfg.min_visib_fract,
                                 min_box_px=cfg.min_box_px, n_points=cfg.n_points, scene_ids=cfg.scene_ids,
                                 seed=cfg.seed)
