@@ -35,7 +35,7 @@ from .checkpoint import PoseCheckpoint
 from .errors import PoseInputError
 from .render_input import layout_of, render_input, render_input_hwc, to_chw
 from .update import apply_refiner_update
-from .views import model_centres, stack_views, view_poses
+from .views import DEFAULT_VIEW_ANGLE_DEG, model_centres, stack_views, view_poses
 
 
 @dataclass
@@ -177,10 +177,7 @@ class PoseEstimator:
         ck = self.refiner
         w, h = ck.crop_size
         V = int(getattr(ck.network, "render_views", 1))
-        if V == 1:
-            renders, _ = self._render(obj_id, K_crop, T, w, h, tm)
-            return render_input(renders, ck.render_channels, K_crop)
-        angle = float(ck.train_config.get("view_angle_deg", 15.0))
+        angle = float(ck.train_config.get("view_angle_deg", DEFAULT_VIEW_ANGLE_DEG))
         T_views = view_poses(T, model_centres(self.points[int(obj_id)]), V, angle).reshape(-1, 4, 4)
         K_views = np.repeat(K_crop, V, axis=0)
         renders, _ = self._render(obj_id, K_views, T_views, w, h, tm)

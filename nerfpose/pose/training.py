@@ -60,7 +60,7 @@ from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
 from .render_input import RENDER_INPUTS, layout_of, render_input_hwc, to_chw
 from .samples import ObjectSample, PoseObjectSamples
 from .update import apply_refiner_update
-from .views import RENDER_VIEWS, model_centres, stack_views, view_poses
+from .views import DEFAULT_VIEW_ANGLE_DEG, RENDER_VIEWS, model_centres, stack_views, view_poses
 
 STAGES = ("coarse", "refiner")
 SOURCES = ("scenes", "synthetic", "mixed")
@@ -84,7 +84,7 @@ class TrainConfig:
     render_input: str = "rgb"                   # rgb | rgb+alpha | rgb+normals (render_input.py)
     stem_pool: bool = True                      # False: no max-pool after the stem (networks.py)
     render_views: int = 1                       # refiner: renders per iteration, 1 | 3 | 5 (views.py)
-    view_angle_deg: float = 15.0                # how far the extra views turn the estimate (MegaPose's: 45)
+    view_angle_deg: float = DEFAULT_VIEW_ANGLE_DEG  # how far the extra views turn the estimate (MegaPose's: 45)
     crop_size: tuple[int, int] = (64, 48)       # (width, height); MegaPose: 320 x 240
     crop_scale: float = 1.4                     # box growth of the crop camera
     batch_size: int = 16
@@ -480,8 +480,6 @@ class PoseTrainer:
         ``render_views``, at their turned copies (views.py), all at the crop cameras K_crop."""
         w, h = self.cfg.crop_size
         V, C = self.network.render_views, self.network.render_channels
-        if V == 1:
-            return render_crops(self.renderers, batch["obj_ids"], K_crop, T, w, h, self.cache, C)
         T_views = view_poses(T, model_centres(batch["points"]), V, self.cfg.view_angle_deg).reshape(-1, 4, 4)
         obj_rep = [o for o in batch["obj_ids"] for _ in range(V)]
         x = render_crops(self.renderers, obj_rep, np.repeat(K_crop, V, axis=0), T_views, w, h, self.cache, C)

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 RENDER_VIEWS = (1, 3, 5)
+DEFAULT_VIEW_ANGLE_DEG = 15.0  # the refiner's perturbation std per axis: the copies bracket its error
 
 
 def _axis_rotation(axis: int, angle_rad: float) -> np.ndarray:
