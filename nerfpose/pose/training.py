@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
