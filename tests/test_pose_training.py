@@ -3,7 +3,7 @@
 - a refiner trained briefly on one scene refines that scene's perturbed ground truth better than
   before training (the untrained refiner returns its input: its last layer starts at zero). The
   poses are a fixed set of perturbations: in the seconds a test may take, a from-scratch network
-  learns those, not yet the general correction (see nerfpose/pose/README.md);
+  learns those, not yet the general correction (see nerfpose/pose/EXPERIMENTS.md, "Learning at test sizes");
 - a coarse network's loss falls on a fixed batch, below the loss of the best constant guess;
 - a run checkpointed and resumed gives exactly the losses of the uninterrupted run;
 - ``--init`` starts from an earlier run's weights, with a new optimizer at step 0, and keeps its
