@@ -6,7 +6,8 @@ shaders: glass, metal, ...):
 (a) the refiner alone, from ground truth perturbed as in training (MegaPose's noise: 15 deg
     std per Euler axis, 1 cm std in x and y, 5 % std depth ratio): median rotation error
     (degrees, minimum over the object's symmetries) and translation error (cm) after 0, 1, 2
-    and 3 iterations;
+    and 3 iterations, with a 95 % bootstrap interval of the last medians (instances resampled:
+    on 30 test scenes it is several degrees wide, wider than most differences between refiners);
 (b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3) on the held-out ``test``
     split when the dataset has one (else ``train_pbr``, said so in the output) with
     ground-truth boxes, scored by ``nerfpose eval``: AR_BOP, AR_MSSD, AR_MSPD, ADD/ADI recall,
@@ -117,11 +118,20 @@ def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, f
     return float(ang[s]), float(100.0 * np.linalg.norm(d)), float(100.0 * abs(d[2]))
 
 
-def _medians(e: list) -> dict:
+def _medians(e: list, draws: int, resamples: int = 2000, seed: int = 0) -> dict:
+    """Medians per iteration, and a 95 % bootstrap interval of the last iteration's rotation and
+    translation medians with the *instances* resampled (rows come in blocks of ``draws`` per
+    instance): the draws of one instance are not independent, the instances are."""
     a = np.asarray(e)  # (n, iterations + 1, 3)
-    return {"n": len(a), "rot_deg": np.median(a[:, :, 0], axis=0).round(3).tolist(),
+    per_instance = a[:, -1, :2].reshape(-1, draws, 2)  # (instances, draws, rot / trans)
+    idx = np.random.default_rng(seed).integers(0, len(per_instance), (resamples, len(per_instance)))
+    meds = np.median(per_instance[idx].reshape(resamples, -1, 2), axis=1)  # (resamples, 2)
+    lo, hi = np.percentile(meds, [2.5, 97.5], axis=0)
+    return {"n": len(a), "instances": len(per_instance), "rot_deg": np.median(a[:, :, 0], axis=0).round(3).tolist(),
             "trans_cm": np.median(a[:, :, 1], axis=0).round(3).tolist(),
-            "depth_cm": np.median(a[:, :, 2], axis=0).round(3).tolist()}
+            "depth_cm": np.median(a[:, :, 2], axis=0).round(3).tolist(),
+            "last_ci95": {"rot_deg": [round(float(lo[0]), 3), round(float(hi[0]), 3)],
+                          "trans_cm": [round(float(lo[1]), 3), round(float(hi[1]), 3)]}}
 
 
 def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], syms: dict[int, np.ndarray],
@@ -150,8 +160,8 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
     if not errs:
         raise PoseInputError("benchmark (a): no target with visib_fract >= 0.1"
                              + (f" in scenes {sorted(scene_ids)}" if scene_ids is not None else ""))
-    out = {fam: _medians(e) for fam, e in sorted(errs.items())}
-    out["per_object"] = {str(o): _medians(e) for o, e in sorted(per_obj.items())}
+    out = {fam: _medians(e, draws) for fam, e in sorted(errs.items())}
+    out["per_object"] = {str(o): _medians(e, draws) for o, e in sorted(per_obj.items())}
     return out
 
 
@@ -197,15 +207,19 @@ def markdown(res: dict) -> str:
     if res.get("scenes"):
         L += [f"Part (a) on scenes {' '.join(map(str, res['scenes']))} of the split only.", ""]
     L += ["### (a) Refiner alone from perturbed ground truth: median error after 0 / 1 / 2 / 3 iterations", "",
-          "| Renderer | Material | n | rotation (deg) | translation (cm) | its depth part, abs(dz) (cm) |",
-          "|---|---|---|---|---|---|"]
+          "The interval is the 95 % bootstrap interval of the last median, the instances (not the draws) resampled.", "",
+          "| Renderer | Material | n (instances) | rotation (deg) | its interval | translation (cm) | its interval "
+          "| its depth part, abs(dz) (cm) |",
+          "|---|---|---|---|---|---|---|---|"]
     for r, rr in res["renderers"].items():
         ra = dict(rr.get("refiner_alone", {}))
         per_obj = ra.pop("per_object", {})
         rows = list(ra.items()) + [(f"obj {o} ({res['families'].get(o, '?')})", a) for o, a in per_obj.items()]
         for fam, a in rows:
-            L.append(f"| {r} | {fam} | {a['n']} | {' / '.join(f'{v:.1f}' for v in a['rot_deg'])} | "
-                     f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} | "
+            ci = a.get("last_ci95", {"rot_deg": [float("nan")] * 2, "trans_cm": [float("nan")] * 2})
+            L.append(f"| {r} | {fam} | {a['n']} ({a.get('instances', '?')}) | {' / '.join(f'{v:.1f}' for v in a['rot_deg'])} | "
+                     f"{ci['rot_deg'][0]:.1f}-{ci['rot_deg'][1]:.1f} | "
+                     f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} | {ci['trans_cm'][0]:.2f}-{ci['trans_cm'][1]:.2f} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['depth_cm'])} |")
     L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
           "Targets: ground truth with visib_fract >= 0.1 (eval's); every instance with visib_fract > 0 is estimated "
