@@ -216,8 +216,8 @@ def markdown(res: dict) -> str:
         per_obj = ra.pop("per_object", {})
         rows = list(ra.items()) + [(f"obj {o} ({res['families'].get(o, '?')})", a) for o, a in per_obj.items()]
         for fam, a in rows:
-            ci = a.get("last_ci95", {"rot_deg": [float("nan")] * 2, "trans_cm": [float("nan")] * 2})
-            L.append(f"| {r} | {fam} | {a['n']} ({a.get('instances', '?')}) | {' / '.join(f'{v:.1f}' for v in a['rot_deg'])} | "
+            ci = a["last_ci95"]
+            L.append(f"| {r} | {fam} | {a['n']} ({a['instances']}) | {' / '.join(f'{v:.1f}' for v in a['rot_deg'])} | "
                      f"{ci['rot_deg'][0]:.1f}-{ci['rot_deg'][1]:.1f} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} | {ci['trans_cm'][0]:.2f}-{ci['trans_cm'][1]:.2f} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['depth_cm'])} |")
