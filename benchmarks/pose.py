@@ -8,7 +8,8 @@ shaders: glass, metal, ...):
     (degrees, minimum over the object's symmetries) and translation error (cm) after 0, 1, 2
     and 3 iterations, with a 95 % bootstrap interval of the last medians (instances resampled:
     on 30 test scenes it is several degrees wide, wider than most differences between refiners);
-(b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3) on the held-out ``test``
+(b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3; with ``--pose-hypotheses K``
+    the K best refined and scored again by the coarse network) on the held-out ``test``
     split when the dataset has one (else ``train_pbr``, said so in the output) with
     ground-truth boxes, scored by ``nerfpose eval``: AR_BOP, AR_MSSD, AR_MSPD, ADD/ADI recall,
     3D IoU50;
@@ -169,11 +170,11 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
 
 
 def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str, out_dir: Path,
-             families: dict[int, str], nerf_root: str | None, device: str) -> dict:
+             families: dict[int, str], nerf_root: str | None, device: str, pose_hypotheses: int = 1) -> dict:
     csv = out_dir / f"results_{renderer}.csv"
     t0 = time.perf_counter()
     s = estimate_dataset(dataset, split, renderer, coarse, refiner, str(csv), nerf_root=nerf_root,
-                         device=device, progress=False)
+                         device=device, progress=False, pose_hypotheses=pose_hypotheses)
     wall = time.perf_counter() - t0
     ev = run_eval(str(csv), dataset, out_dir=str(out_dir / f"eval_{renderer}"), split=split, echo=False)
     per_fam: dict[str, dict] = {}
@@ -191,7 +192,7 @@ def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str,
     n_all = sum(r["n_targets"] for r in ev["per_object"].values())
     return {"split": split, "all": {**{k: ev[k] for k in METRICS}, "n_targets": n_all}, "per_material": per_fam,
             "mean_per_object_s": s["mean_per_object"], "n_estimates": s["n_estimates"], "wall_s": wall,
-            "csv": str(csv)}
+            "csv": str(csv), "pose_hypotheses": pose_hypotheses}
 
 
 # -- report -------------------------------------------------------------------------------------
@@ -221,7 +222,10 @@ def markdown(res: dict) -> str:
                      f"{ci['rot_deg'][0]:.1f}-{ci['rot_deg'][1]:.1f} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} | {ci['trans_cm'][0]:.2f}-{ci['trans_cm'][1]:.2f} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['depth_cm'])} |")
+    k = res.get("pose_hypotheses", 1)
     L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
+          ("The best coarse hypothesis refined." if k == 1 else
+           f"The {k} best coarse hypotheses refined, the one the coarse network scores highest kept."), "",
           "Targets: ground truth with visib_fract >= 0.1 (eval's); every instance with visib_fract > 0 is estimated "
           "and timed.", "",
           "| Renderer | Material | targets | " + " | ".join(METRICS) + " | render/hyp (ms) | render (s) | networks (s) | total (s) |",
@@ -264,6 +268,8 @@ def main(argv=None) -> int:
     ap.add_argument("--split", default=None, help="default: test when the dataset has it, else train_pbr")
     ap.add_argument("--scenes", type=int, nargs="+", default=None, metavar="ID",
                     help="part (a) on these scene ids of the split only (e.g. training scenes both of two runs saw)")
+    ap.add_argument("--pose-hypotheses", type=int, default=1, metavar="K",
+                    help="(b): refine the K best coarse hypotheses, keep the best rescored (default 1)")
     ap.add_argument("--draws", type=int, default=2, help="perturbations per object for (a)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
@@ -288,6 +294,9 @@ def main(argv=None) -> int:
     split = args.split or pick_split(index)
 
     parts = set(args.parts.split(","))
+    if not 1 <= args.pose_hypotheses <= 104:
+        print(f"benchmarks/pose.py: --pose-hypotheses {args.pose_hypotheses}: expected 1 to 104", file=sys.stderr)
+        return 2
     if args.scenes is not None and "b" in parts:
         print("benchmarks/pose.py: --scenes restricts part (a) only: pass --parts a", file=sys.stderr)
         return 2
@@ -303,7 +312,7 @@ def main(argv=None) -> int:
 
     res = {"dataset": args.dataset, "split": split, "scenes": args.scenes, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": refiner, "nerf_refiner": nerf_refiner, "families": {str(k): v for k, v in families.items()},
-           "parts": sorted(parts), "training": [training_cost(c) for c in dict.fromkeys((coarse, refiner, nerf_refiner)) if c],
+           "parts": sorted(parts), "pose_hypotheses": args.pose_hypotheses, "training": [training_cost(c) for c in dict.fromkeys((coarse, refiner, nerf_refiner)) if c],
            "renderers": {}}
     inputs = load_inputs(args.dataset, split)
     info = read_models_info(args.dataset)
@@ -326,7 +335,8 @@ def main(argv=None) -> int:
         rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, scene_ids=scene_ids)}
               if "a" in parts else {})
         if "b" in parts:
-            rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device)
+            rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device,
+                                      args.pose_hypotheses)
         rr["wall_s"] = time.perf_counter() - t0
         res["renderers"][r] = rr
         print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)

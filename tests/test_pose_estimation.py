@@ -125,8 +125,26 @@ def _detections(path: Path, smoke_build: Path, **change) -> Path:
     return path
 
 
+def test_pose_hypotheses_with_an_identity_refiner_keep_the_coarse_pick(smoke_build, checkpoints, tmp_path, capsys):
+    """With the refiner a fixed point, the K best hypotheses come back unchanged, and scoring them
+    again (the box's crop, each rendered as it is) must reproduce their coarse logits: the K = 4 run
+    then picks the K = 1 run's hypothesis with its score."""
+    rc, err = _estimate(smoke_build, checkpoints, tmp_path / "k1.csv", capsys=capsys)
+    assert rc == 0, err
+    rc, err = _estimate(smoke_build, checkpoints, tmp_path / "k4.csv", "--pose-hypotheses", "4", capsys=capsys)
+    assert rc == 0, err
+    a = {(e.scene_id, e.im_id, e.obj_id): e for e in read_results(str(tmp_path / "k1.csv"))}
+    b = {(e.scene_id, e.im_id, e.obj_id): e for e in read_results(str(tmp_path / "k4.csv"))}
+    assert a.keys() == b.keys() and a
+    for k in a:
+        np.testing.assert_allclose(b[k].R, a[k].R, atol=1e-9)
+        np.testing.assert_allclose(b[k].t, a[k].t, atol=1e-9)
+        assert b[k].score == pytest.approx(a[k].score, abs=1e-5)
+
+
 @pytest.mark.parametrize("case", ["unknown_object", "unknown_image", "missing_checkpoint",
-                                  "coarse_as_refiner", "missing_split"])
+                                  "coarse_as_refiner", "missing_split", "pose_hypotheses_out_of_range",
+                                  "pose_hypotheses_with_init_poses"])
 def test_bad_input_exits_2_naming_it_and_writes_nothing(smoke_build, checkpoints, tmp_path, capsys, case):
     out = tmp_path / "res.csv"
     ck = dict(checkpoints)
@@ -143,6 +161,16 @@ def test_bad_input_exits_2_naming_it_and_writes_nothing(smoke_build, checkpoints
     elif case == "coarse_as_refiner":
         ck["refiner"] = ck["coarse"]
         named = "--refiner"
+    elif case == "pose_hypotheses_out_of_range":
+        extra += ["--pose-hypotheses", "105"]  # more than the 104 coarse hypotheses
+        named = "--pose-hypotheses 105"
+    elif case == "pose_hypotheses_with_init_poses":
+        (s, i), lst = sorted(_gt(smoke_build).items())[0]
+        g = lst[0]
+        write_results(str(tmp_path / "init.csv"), [Estimate(s, i, g["obj_id"], 0.5, np.array(g["cam_R_m2c"], float).reshape(3, 3),
+                                                            np.array(g["cam_t_m2c"], float) / 1000.0)])
+        extra += ["--init-poses", str(tmp_path / "init.csv"), "--pose-hypotheses", "3"]
+        named = "--pose-hypotheses 3"
     else:
         extra += ["--split", "no_such_split"]
         named = "no_such_split"

@@ -16,9 +16,10 @@ from nerfpose.assets.meshio import models_info_entry
 from nerfpose.assets.procedural import make_procedural
 from nerfpose.eval.symmetries import continuous_step_count
 from nerfpose.pose.crops import crop_cameras, crop_images, crop_windows, project_boxes
-from nerfpose.pose.hypotheses import coarse_rotations, cube_viewpoints, initial_poses
+from nerfpose.pose.hypotheses import coarse_rotations, cube_viewpoints, initial_poses, top_distinct
 from nerfpose.pose.losses import pad_symmetries, refiner_loss, symmetric_point_distance, symmetry_stack
 from nerfpose.pose.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
+from nerfpose.pose.samples import symmetry_matrices
 from nerfpose.pose.update import apply_refiner_update
 
 
@@ -67,6 +68,31 @@ def test_coarse_rotations_are_104_distinct_rotations_looking_from_the_cube():
     assert len(views) == 26 and len({tuple(np.round(v, 6)) for v in views}) == 26
     match = np.abs(cam_centre_dirs[:, None, :] - views[None]).max(-1) < 1e-9
     assert np.all(match.sum(1) == 1) and np.all(match.sum(0) == 4)
+
+
+def test_top_distinct_hypotheses_skip_symmetric_copies():
+    R = coarse_rotations()
+    logits = np.random.default_rng(3).normal(size=104)
+    logits[[7, 40]] = logits.max() + 1.0  # a tie at the top: the stable order keeps 7 first
+    plain = top_distinct(logits, R, 5)
+    assert plain.tolist() == [7, 40] + np.argsort(-logits)[2:5].tolist()
+
+    # a body of revolution about the object's z: two hypotheses are one pose when they put that
+    # axis on the same camera direction (R e_z), whatever their turn about it
+    syms = symmetry_matrices(models_info_entry(make_procedural("bottle")), 0.01)
+    axes = np.round(R[:, :, 2], 9)
+    n_axes = len({tuple(a) for a in axes})
+    kept = top_distinct(logits, R, 104, syms, min_angle_deg=2.0)
+    assert len(kept) == n_axes == 22  # of the 104 rotations, 22 distinct axis directions
+    assert len({tuple(a) for a in axes[kept]}) == n_axes
+    assert kept[0] == 7  # the best comes first, its copy (if any) is gone, the rest by logit
+    for i in range(104):  # each skipped hypothesis is a copy of a better kept one
+        if i not in kept:
+            better = [k for k in kept if logits[k] > logits[i] or (logits[k] == logits[i] and k < i)]
+            assert any(np.allclose(axes[k], axes[i]) for k in better)
+    assert top_distinct(logits, R, 5, syms, 2.0).tolist() == kept[:5].tolist()
+    # a non-symmetric object keeps all 104 apart
+    assert len(top_distinct(logits, R, 104, np.eye(4)[None])) == 104
 
 
 @pytest.mark.parametrize("name", ["bottle", "bracket", "hex_nut"])

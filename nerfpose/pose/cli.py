@@ -319,7 +319,8 @@ def add_estimate_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "estimate", help="estimate object poses in a split's images (coarse + refiner), write a BOP19 CSV",
         description="Render-and-compare pose estimation: per object box, 104 coarse hypotheses scored by the "
-                    "coarse network, the best refined --iterations times; or, with --init-poses, the given poses "
+                    "coarse network, the best refined --iterations times (with --pose-hypotheses K, the K best "
+                    "refined and scored again by the coarse network); or, with --init-poses, the given poses "
                     "refined. Writes a BOP19 results CSV that `nerfpose eval` scores.")
     p.add_argument("--dataset", required=True, metavar="OUT", help="dataset root (dataset.json, models/, <split>/)")
     p.add_argument("--split", default="test", help="split folder of the images (default test)")
@@ -327,6 +328,9 @@ def add_estimate_parser(subparsers) -> None:
     p.add_argument("--coarse", default=None, metavar="CKPT", help="coarse run folder or checkpoint.pt")
     p.add_argument("--refiner", required=True, metavar="CKPT", help="refiner run folder or checkpoint.pt")
     p.add_argument("--iterations", type=int, default=3, help="refiner iterations (default 3)")
+    p.add_argument("--pose-hypotheses", type=int, default=1, metavar="K",
+                   help="refine the K best coarse hypotheses and keep the one the coarse network scores highest "
+                        "after refinement (MegaPose's n_pose_hypotheses; default 1, the best hypothesis only)")
     p.add_argument("--detections", default="gt", metavar="gt|FILE",
                    help="'gt' (bbox_visib of annotated objects with visib_fract > 0) or a BOP/COCO detections JSON")
     p.add_argument("--init-poses", default=None, metavar="CSV",
@@ -359,7 +363,7 @@ def run_estimate_cli(args) -> int:
         s = estimate_dataset(args.dataset, args.split, args.renderer, args.coarse, args.refiner, args.out,
                              iterations=args.iterations, detections=args.detections, init_poses=args.init_poses,
                              viz_dir=args.viz, nerf_root=args.nerf_root, device=args.device,
-                             progress=not args.quiet)
+                             progress=not args.quiet, pose_hypotheses=args.pose_hypotheses)
     except PoseInputError as exc:
         print(f"nerfpose pose estimate: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

@@ -12,9 +12,17 @@
    observed crop, render at K', network, ``update.apply_refiner_update``; the pose is detached
    between iterations (inference runs under ``torch.no_grad`` anyway).
 
+With ``pose_hypotheses`` = K > 1 (MegaPose's ``n_pose_hypotheses``, its "multi-hypothesis"
+models) the K best coarse hypotheses are refined each, and the coarse network scores the K
+refined poses again (``score_poses``: the box's crop, each pose rendered as it is); the
+highest-scoring one is the estimate. With the objects' ``symmetries`` given, the K are distinct
+under them (``hypotheses.top_distinct``: the 104 rotations hold only 22 distinct ones for a body
+of revolution). K = 1 is the single best hypothesis refined, as above.
+
 ``refine(rgb, K, obj_id, T_init)`` runs step 2 only (MegaPose refining external estimates).
 The score is the coarse network's probability of the chosen hypothesis (sigmoid of its
-logit); a refined external estimate keeps the score it came with.
+logit; with K > 1, of the chosen refined pose); a refined external estimate keeps the score it
+came with.
 
 Timings (seconds, wall clock): ``render_s`` (all renders), ``network_s`` (forward passes,
 synchronised on CUDA), ``total_s``, ``n_renders`` and ``render_per_hypothesis_s`` (the
@@ -90,16 +98,24 @@ class PoseEstimator:
     ``renderers``: obj_id → renderer with ``render_batch(K, T_cam_obj, w, h)``.
     ``points``: obj_id → (N, 3) model points (metres) for box fitting and projected boxes;
     when omitted they are taken from the renderer's mesh (``renderer.mesh.vertices``).
+    ``symmetries``: obj_id → (S, 4, 4) symmetry transforms (identity included), used to keep
+    the ``pose_hypotheses`` refined hypotheses distinct; an object without an entry has none.
     """
 
     def __init__(self, coarse: PoseCheckpoint | None, refiner: PoseCheckpoint, renderers: dict,
                  iterations: int = 3, points: dict[int, np.ndarray] | None = None,
-                 batch_size: int = 104, max_points: int = 2000, seed: int = 0):
+                 batch_size: int = 104, max_points: int = 2000, seed: int = 0, pose_hypotheses: int = 1,
+                 symmetries: dict[int, np.ndarray] | None = None):
         check_checkpoints(coarse, refiner)
         if int(iterations) < 0:
             raise ValueError(f"iterations: expected >= 0, got {iterations}")
+        n_rot = len(hypotheses.coarse_rotations())
+        if not 1 <= int(pose_hypotheses) <= n_rot:
+            raise ValueError(f"pose_hypotheses: expected 1 to {n_rot} (the coarse hypotheses), got {pose_hypotheses}")
         self.coarse, self.refiner, self.renderers = coarse, refiner, renderers
         self.iterations, self.batch_size = int(iterations), int(batch_size)
+        self.pose_hypotheses = int(pose_hypotheses)
+        self.symmetries = {int(o): np.asarray(S, dtype=np.float64) for o, S in (symmetries or {}).items()}
         self.device = next(refiner.network.parameters()).device
         rng = np.random.default_rng(seed)
         self.points: dict[int, np.ndarray] = {}
@@ -158,19 +174,26 @@ class PoseEstimator:
     # -- stages ------------------------------------------------------------------------------
 
     @torch.no_grad()
-    def score_hypotheses(self, image: torch.Tensor, K: np.ndarray, obj_id: int, box, tm: Timings):
-        """(T (104, 4, 4), logits (104,)) for the coarse hypotheses fitted to ``box``."""
+    def score_poses(self, image: torch.Tensor, K: np.ndarray, obj_id: int, box, T: np.ndarray,
+                    tm: Timings) -> tuple[np.ndarray, float]:
+        """(coarse logits (B,), render seconds) of poses T (B, 4, 4) against the crop of ``box``."""
         ck = self.coarse
         w, h = ck.crop_size
-        T = hypotheses.initial_poses(self.rotations, K, box, self.points[int(obj_id)])
         K_crop = crops.crop_cameras(K, np.asarray(box, dtype=np.float64)[None], w, h, ck.crop_scale)
         observed = crops.crop_images(image, K[None], K_crop, w, h)
         K_all = np.repeat(K_crop, len(T), axis=0)
         renders, dt = self._render(obj_id, K_all, T, w, h, tm)
+        logits = self._network(ck, observed, render_input(renders, ck.render_channels, K_all), tm)
+        return logits.float().cpu().numpy(), dt
+
+    @torch.no_grad()
+    def score_hypotheses(self, image: torch.Tensor, K: np.ndarray, obj_id: int, box, tm: Timings):
+        """(T (104, 4, 4), logits (104,)) for the coarse hypotheses fitted to ``box``."""
+        T = hypotheses.initial_poses(self.rotations, K, box, self.points[int(obj_id)])
+        logits, dt = self.score_poses(image, K, obj_id, box, T, tm)
         tm.coarse_render_s += dt
         tm.n_hypotheses += len(T)
-        logits = self._network(ck, observed, render_input(renders, ck.render_channels, K_all), tm)
-        return T, logits.float().cpu().numpy()
+        return T, logits
 
     def _refiner_input(self, obj_id: int, K_crop: np.ndarray, T: np.ndarray, tm: Timings) -> torch.Tensor:
         """The refiner's rendered input at the estimate T (1, 4, 4): one render, or its views."""
@@ -220,9 +243,17 @@ class PoseEstimator:
         K = np.asarray(K, dtype=np.float64)
         image = self._image_tensor(rgb, self.device)
         T_hyp, logits = self.score_hypotheses(image, K, obj_id, box, tm)
-        best = int(np.argmax(logits))
+        if self.pose_hypotheses == 1:
+            best = int(np.argmax(logits))
+            T = self.refine_pose(image, K, obj_id, T_hyp[best], tm)
+        else:
+            top = hypotheses.top_distinct(logits, T_hyp[:, :3, :3], self.pose_hypotheses,
+                                          self.symmetries.get(int(obj_id)), min_angle_deg=2.0)
+            T_ref = np.stack([self.refine_pose(image, K, obj_id, T_hyp[i], tm) for i in top])
+            logits, _ = self.score_poses(image, K, obj_id, box, T_ref, tm)
+            best = int(np.argmax(logits))
+            T = T_ref[best]
         score = float(1.0 / (1.0 + np.exp(-float(logits[best]))))
-        T = self.refine_pose(image, K, obj_id, T_hyp[best], tm)
         tm.total_s = time.perf_counter() - t0
         return T, score, tm.as_dict()
 
@@ -262,7 +293,7 @@ def _silhouettes(renderers: dict, K: np.ndarray, poses: list[tuple[int, np.ndarr
 def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str | None, refiner: str,
                      out_csv: str, iterations: int = 3, detections: str = "gt", init_poses: str | None = None,
                      viz_dir: str | None = None, nerf_root: str | None = None, device: str = "auto",
-                     progress: bool = True) -> dict:
+                     progress: bool = True, pose_hypotheses: int = 1) -> dict:
     """Estimate every target of ``<dataset>/<split>`` and write a BOP19 results CSV.
 
     Every input is checked first (dataset index and split, detections or initial poses,
@@ -283,6 +314,12 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     inputs = load_inputs(dataset, split, detections=detections, init_poses=init_poses)
     if init_poses is None and coarse is None:
         raise PoseInputError("--coarse: a coarse checkpoint is needed unless --init-poses gives the poses to refine")
+    n_rot = len(hypotheses.coarse_rotations())
+    if not 1 <= int(pose_hypotheses) <= n_rot:
+        raise PoseInputError(f"--pose-hypotheses {pose_hypotheses}: expected 1 to {n_rot} (the coarse hypotheses)")
+    if init_poses is not None and int(pose_hypotheses) != 1:
+        raise PoseInputError(f"--pose-hypotheses {pose_hypotheses}: the coarse stage's option, and --init-poses "
+                             "skips that stage (expected 1 with --init-poses)")
     dev = resolve_device(device)
     ck_refiner = load_pose_checkpoint(refiner, dev)
     ck_coarse = load_pose_checkpoint(coarse, dev) if (coarse is not None and init_poses is None) else None
@@ -293,6 +330,15 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
         points = {o: read_model_points(str(dataset), o) for o in obj_ids}
     except BOPFormatError as exc:
         raise PoseInputError(" ".join(str(exc).split())) from None
+    symmetries = None
+    if int(pose_hypotheses) > 1:  # only the K > 1 path uses them
+        from ..formats.bop_read import read_models_info
+        from .samples import symmetry_matrices
+        try:
+            info = read_models_info(str(dataset))
+        except BOPFormatError as exc:
+            raise PoseInputError(" ".join(str(exc).split())) from None
+        symmetries = {o: symmetry_matrices(info[o], 0.01) for o in obj_ids if o in info}
     viz_renderers = None
     if viz_dir is not None:
         viz_ids = sorted(set(obj_ids) | {g.obj_id for r in inputs.images.values() for g in r.gt})
@@ -301,7 +347,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     out_csv = Path(out_csv)
     if out_csv.exists() and out_csv.is_dir():
         raise PoseInputError(f"--out {out_csv}: is a folder, expected a results CSV path")
-    estimator = PoseEstimator(ck_coarse, ck_refiner, renderers, iterations=iterations, points=points)
+    estimator = PoseEstimator(ck_coarse, ck_refiner, renderers, iterations=iterations, points=points,
+                              pose_hypotheses=pose_hypotheses, symmetries=symmetries)
 
     # ---- work, object by object (one progress bar each), timed per image
     from tqdm import tqdm
@@ -357,4 +404,5 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
             "mean_per_object": mean,
             "per_estimate": [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, **tm}
                              for t, _, _, tm in results], "device": str(dev), "renderer": renderer_kind,
-            "refiner_step": ck_refiner.step, "coarse_step": ck_coarse.step if ck_coarse else None}
+            "refiner_step": ck_refiner.step, "coarse_step": ck_coarse.step if ck_coarse else None,
+            "pose_hypotheses": int(pose_hypotheses)}

@@ -25,6 +25,39 @@ from scipy.spatial import ConvexHull, QhullError
 from .crops import _as_batch
 
 
+def rotation_angles_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Geodesic angles (N, M) in degrees between rotations R_a (N, 3, 3) and R_b (M, 3, 3)."""
+    tr = np.einsum("nij,mij->nm", R_a, R_b)
+    return np.rad2deg(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def top_distinct(logits: np.ndarray, R: np.ndarray, k: int, symmetries: np.ndarray | None = None,
+                 min_angle_deg: float = 1.0) -> np.ndarray:
+    """Indices of the ``k`` highest ``logits`` whose rotations ``R`` (N, 3, 3) are pairwise
+    distinct under the object's ``symmetries`` (S, 4, 4 or S, 3, 3; identity included).
+
+    Hypotheses that a symmetry maps onto each other render the same object, so they score the
+    same and refine the same way; counting them apart would spend several of the ``k`` slots on
+    one pose. Two rotations are the same when ``R_a S`` is within ``min_angle_deg`` of ``R_b``
+    for some symmetry S. Highest logit first; equal logits keep their order (a stable sort, so the
+    first index is ``np.argmax``'s). Fewer than ``k`` come back only when fewer distinct exist.
+    """
+    order = np.argsort(-np.asarray(logits, dtype=np.float64), kind="stable")
+    if symmetries is None or len(symmetries) <= 1:
+        return order[:k]
+    S = np.asarray(symmetries, dtype=np.float64)[:, :3, :3]
+    kept: list[int] = []
+    for i in order:
+        if len(kept) == k:
+            break
+        if kept:
+            # every symmetric copy of hypothesis i against the kept ones
+            if rotation_angles_deg(R[i][None] @ S, R[kept]).min() < min_angle_deg:
+                continue
+        kept.append(int(i))
+    return np.asarray(kept, dtype=np.int64)
+
+
 def cube_viewpoints() -> np.ndarray:
     """(26, 3) unit directions from the object to the cameras: corners, edges, faces."""
     dirs = [d for d in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(d)]

@@ -53,7 +53,7 @@ from .augment import AugmentConfig, augment_images, occlude_images
 from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device, save_pose_checkpoint
 from .crops import crop_cameras, crop_images, project_boxes
 from .errors import PoseInputError
-from .hypotheses import coarse_rotations, initial_poses
+from .hypotheses import coarse_rotations, initial_poses, rotation_angles_deg  # noqa: F401 (re-exported)
 from .losses import coarse_loss, refiner_loss, symmetric_point_distance
 from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
 from .render_input import RENDER_INPUTS, layout_of, render_input_hwc, to_chw
@@ -222,12 +222,6 @@ def perturb_poses(T: np.ndarray, rng: np.random.Generator, rot_deg: float, xy_m:
     out[:, :2, 3] += rng.normal(0.0, xy_m, size=(B, 2))
     out[:, 2, 3] *= np.exp(rng.normal(0.0, depth_ratio, size=B))
     return out
-
-
-def rotation_angles_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
-    """Geodesic angles (N, M) in degrees between rotations R_a (N, 3, 3) and R_b (M, 3, 3)."""
-    tr = np.einsum("nij,mij->nm", R_a, R_b)
-    return np.rad2deg(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
 
 
 def safe_project_boxes(K: np.ndarray, T: np.ndarray, points: np.ndarray, fallback: np.ndarray) -> np.ndarray:
