@@ -45,7 +45,8 @@ def tiny_experiment() -> dict:
                                     "source": "mixed", "lr_decay_at": [0.5], "render_input": "rgb+normals"},
                        "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1,
                                     "loss_scale": "balanced", "rotation_weight": 2.0},
-                       "nerf": {"steps": 2}, "pose": {"backbone": "narrow", "crop": [32, 24], "batch_size": 2, "iterations": 1},
+                       "nerf": {"steps": 2}, "pose": {"backbone": "narrow", "crop": [32, 24], "batch_size": 2, "iterations": 1,
+                                "pose_hypotheses": 2},
                        "overlay_images": 2},
     }
 
@@ -75,6 +76,8 @@ def test_every_artefact_exists_and_every_cell_is_computed_from_the_results(refer
     assert [c["name"] for c in report["configurations"]] == list(CONFIGS)
     assert report["test_objects"] == {"11": "glass/tinted", "12": "metal/brushed_aluminium"}
     md = (out / "experiment.md").read_text()
+    for slug in SLUGS:  # the manifest's pose_hypotheses reached every estimate
+        assert "--pose-hypotheses 2" in (out / "logs" / f"estimate_{slug}.log").read_text().splitlines()[0]
     for cfg, slug in zip(CONFIGS, SLUGS):
         csv = out / "results" / f"{slug}.csv"
         assert csv.is_file() and len(csv.read_text().splitlines()) > 1
@@ -225,6 +228,10 @@ def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp
     res = experiment(write_manifest(tmp_path / "c.yaml", data), tmp_path / "c")
     assert res.returncode == 2 and "experiment.pose.iterations" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+    data = tiny_experiment()
+    data["experiment"]["pose"]["pose_hypotheses"] = 105  # more than the 104 coarse hypotheses
+    res = experiment(write_manifest(tmp_path / "c2.yaml", data), tmp_path / "c2")
+    assert res.returncode == 2 and "experiment.pose.pose_hypotheses" in res.stderr and "105" in res.stderr
     data = tiny_experiment()
     data["experiment"]["pretrain"]["source"] = "real"
     res = experiment(write_manifest(tmp_path / "d.yaml", data), tmp_path / "d")
