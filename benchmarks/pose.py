@@ -46,6 +46,7 @@ from nerfpose.formats.bop_read import read_model_points, read_models_info  # noq
 from nerfpose.pose.checkpoint import load_pose_checkpoint  # noqa: E402
 from nerfpose.pose.detections import load_inputs  # noqa: E402
 from nerfpose.pose.errors import PoseInputError  # noqa: E402
+from nerfpose.pose.hypotheses import N_COARSE_ROTATIONS  # noqa: E402
 from nerfpose.pose.estimation import PoseEstimator, estimate_dataset  # noqa: E402
 from nerfpose.pose.render_input import layout_of  # noqa: E402
 from nerfpose.pose.renderers import load_renderers  # noqa: E402
@@ -294,8 +295,9 @@ def main(argv=None) -> int:
     split = args.split or pick_split(index)
 
     parts = set(args.parts.split(","))
-    if not 1 <= args.pose_hypotheses <= 104:
-        print(f"benchmarks/pose.py: --pose-hypotheses {args.pose_hypotheses}: expected 1 to 104", file=sys.stderr)
+    if not 1 <= args.pose_hypotheses <= N_COARSE_ROTATIONS:
+        print(f"benchmarks/pose.py: --pose-hypotheses {args.pose_hypotheses}: expected 1 to {N_COARSE_ROTATIONS}",
+              file=sys.stderr)
         return 2
     if args.scenes is not None and "b" in parts:
         print("benchmarks/pose.py: --scenes restricts part (a) only: pass --parts a", file=sys.stderr)

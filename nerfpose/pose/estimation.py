@@ -109,7 +109,7 @@ class PoseEstimator:
         check_checkpoints(coarse, refiner)
         if int(iterations) < 0:
             raise ValueError(f"iterations: expected >= 0, got {iterations}")
-        n_rot = len(hypotheses.coarse_rotations())
+        n_rot = hypotheses.N_COARSE_ROTATIONS
         if not 1 <= int(pose_hypotheses) <= n_rot:
             raise ValueError(f"pose_hypotheses: expected 1 to {n_rot} (the coarse hypotheses), got {pose_hypotheses}")
         self.coarse, self.refiner, self.renderers = coarse, refiner, renderers
@@ -314,7 +314,7 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     inputs = load_inputs(dataset, split, detections=detections, init_poses=init_poses)
     if init_poses is None and coarse is None:
         raise PoseInputError("--coarse: a coarse checkpoint is needed unless --init-poses gives the poses to refine")
-    n_rot = len(hypotheses.coarse_rotations())
+    n_rot = hypotheses.N_COARSE_ROTATIONS
     if not 1 <= int(pose_hypotheses) <= n_rot:
         raise PoseInputError(f"--pose-hypotheses {pose_hypotheses}: expected 1 to {n_rot} (the coarse hypotheses)")
     if init_poses is not None and int(pose_hypotheses) != 1:

@@ -24,6 +24,9 @@ from scipy.spatial import ConvexHull, QhullError
 
 from .crops import _as_batch
 
+#: how many rotations ``coarse_rotations`` returns: 26 cube viewpoints x 4 in-plane turns
+N_COARSE_ROTATIONS = 26 * 4
+
 
 def rotation_angles_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     """Geodesic angles (N, M) in degrees between rotations R_a (N, 3, 3) and R_b (M, 3, 3)."""
