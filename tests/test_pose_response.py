@@ -1,0 +1,71 @@
+"""benchmarks/pose_response.py's measure: a perfect refiner has gain 1 in every part, one that
+returns its input has gain 0, and a turn about a body of revolution's own axis needs no
+correction. Pure geometry, no renderer and no network."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from nerfpose.pose.samples import symmetry_matrices
+
+_spec = importlib.util.spec_from_file_location("pose_response", REPO / "benchmarks" / "pose_response.py")
+pose_response = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(pose_response)
+
+AMOUNTS = {"depth": pose_response.DEPTH_RATIOS, "x": pose_response.SHIFTS_M, "y": pose_response.SHIFTS_M}
+
+
+def ground_truth() -> np.ndarray:
+    """An object 0.3 m in front of the camera, off the optical axis, turned."""
+    T = np.eye(4)
+    T[:3, :3] = pose_response.axis_rotation(0, 30.0) @ pose_response.axis_rotation(1, -50.0)
+    T[:3, 3] = [0.04, -0.02, 0.3]
+    return T
+
+
+def test_rotation_vector_of_an_axis_rotation_is_its_angle_on_that_axis():
+    for axis in range(3):
+        for deg in (-15.0, 7.5, 40.0):
+            expected = np.zeros(3)
+            expected[axis] = deg
+            np.testing.assert_allclose(pose_response.rotation_vector_deg(pose_response.axis_rotation(axis, deg)),
+                                       expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("part", pose_response.PARTS)
+def test_a_perfect_refiner_has_gain_one_and_an_idle_one_gain_zero(part):
+    T_gt, no_syms = ground_truth(), np.eye(4)[None]
+    perfect, idle = [], []
+    for amount in AMOUNTS.get(part, pose_response.ANGLES_DEG):
+        T0 = pose_response.perturbed(T_gt, part, amount)
+        assert not np.allclose(T0, T_gt)
+        perfect.append(pose_response.needed_and_applied(T_gt, T0, T_gt, part, no_syms))
+        idle.append(pose_response.needed_and_applied(T_gt, T0, T0, part, no_syms))
+        need = perfect[-1][0]
+        # the needed correction undoes the perturbation, in the part's own coordinate
+        if part == "depth":
+            assert need == pytest.approx(-amount)
+        elif part in ("x", "y"):
+            assert need == pytest.approx(-amount / T_gt[2, 3])
+        else:
+            assert need == pytest.approx(-amount)
+    assert pose_response.gains(perfect)["gain"] == pytest.approx(1.0)
+    assert pose_response.gains(idle)["gain"] == pytest.approx(0.0)
+
+
+def test_a_turn_about_a_body_of_revolution_axis_needs_nothing():
+    # object axis (model z) along the camera's optical axis: a camera-z turn spins it about itself
+    T_gt = np.eye(4)
+    T_gt[:3, 3] = [0.0, 0.0, 0.3]
+    cylinder = symmetry_matrices({"diameter": 50.0, "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}, 0.01)
+    for amount in pose_response.ANGLES_DEG:
+        T0 = pose_response.perturbed(T_gt, "rot_z", amount)
+        need, applied = pose_response.needed_and_applied(T_gt, T0, T0, "rot_z", cylinder)
+        assert abs(need) < 1.0 and applied == pytest.approx(0.0)  # within the discretisation step
+        T0_tilted = pose_response.perturbed(T_gt, "rot_x", amount)
+        need_x, _ = pose_response.needed_and_applied(T_gt, T0_tilted, T0_tilted, "rot_x", cylinder)
+        assert need_x == pytest.approx(-amount, abs=1.0)  # a tilt of the axis still needs undoing
