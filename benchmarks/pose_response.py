@@ -34,6 +34,7 @@ from PIL import Image
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from nerfpose.eval.symmetries import rotation_about_axis  # noqa: E402
 from nerfpose.formats.bop_read import read_model_points, read_models_info  # noqa: E402
 from nerfpose.pose.checkpoint import load_pose_checkpoint  # noqa: E402
 from nerfpose.pose.crops import project_boxes  # noqa: E402
@@ -50,12 +51,8 @@ ANGLES_DEG = (-15.0, -7.5, 7.5, 15.0)           # (a)'s 15 deg per-axis std
 
 
 def axis_rotation(axis: int, deg: float) -> np.ndarray:
-    """(3, 3) rotation by ``deg`` about camera axis 0, 1 or 2."""
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R = np.eye(3)
-    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
-    return R
+    """(3, 3) rotation by ``deg`` about camera axis 0, 1 or 2 (right-handed)."""
+    return rotation_about_axis(np.radians(deg), np.eye(3)[axis])
 
 
 def rotation_vector_deg(R: np.ndarray) -> np.ndarray:
@@ -160,12 +157,10 @@ def main(argv=None) -> int:
         return 2
     rows: dict[int, dict[str, list]] = {}
     amounts = {"depth": DEPTH_RATIOS, "x": SHIFTS_M, "y": SHIFTS_M}
-    rgb_cache: dict = {}
-    for rec, g in targets:
-        if rec.rgb_path not in rgb_cache:
-            rgb_cache.clear()
-            rgb_cache[rec.rgb_path] = np.asarray(Image.open(rec.rgb_path).convert("RGB"))
-        rgb = rgb_cache[rec.rgb_path]
+    rgb_path = rgb = None
+    for rec, g in targets:  # in image order: decode each image once
+        if rec.rgb_path != rgb_path:
+            rgb_path, rgb = rec.rgb_path, np.asarray(Image.open(rec.rgb_path).convert("RGB"))
         for part in PARTS:
             for amount in amounts.get(part, ANGLES_DEG):
                 T0 = perturbed(g.T_cam_obj, part, amount)
