@@ -125,3 +125,22 @@ def test_mixed_source_resumes_exactly(data, tmp_path):
     second.load_resume(tmp_path / "run")
     second.train(progress=False)
     assert [h["loss"] for h in full.history] == [h["loss"] for h in first.history + second.history]
+
+
+def test_an_instance_reaching_behind_the_camera_gives_no_box_size(data):
+    """A training instance so close that some model points are behind the camera (it happens in
+    larger builds) has no full box: the synthetic sizes skip it instead of stopping the run."""
+    import copy
+    from dataclasses import replace
+
+    _, samples, _, syn = data
+    s0 = samples.items[0]
+    T = s0.T_cam_obj.copy()
+    T[2, 3] = 0.0  # the object's origin on the camera plane: half its points behind the camera
+    with pytest.raises(ValueError):
+        project_boxes(s0.K, T[None], samples.points[s0.obj_id])
+    straddling = copy.copy(samples)
+    straddling.items = [replace(s0, T_cam_obj=T)] + list(samples.items[1:])
+    syn2 = SyntheticSamples(straddling)
+    assert len(syn2.box_sizes) == len(syn.box_sizes) - 1
+    assert np.array_equal(syn2.box_sizes, syn.box_sizes[1:])

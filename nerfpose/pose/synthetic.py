@@ -34,6 +34,7 @@ from PIL import Image
 from ..data.index import DatasetIndex
 from .augment import AugmentConfig, augment_images
 from .crops import crop_images, project_boxes
+from .errors import PoseInputError
 from .hypotheses import initial_poses
 from .renderers import MeshRenderer, load_renderers
 from .samples import ObjectSample, PoseObjectSamples
@@ -120,7 +121,7 @@ class SyntheticSamples:
         self.root = index.root
         self.backgrounds = background_paths(index, samples.split, self.obj_ids)
         if not self.backgrounds:
-            raise ValueError(f"{index.index_path}: no {samples.split}/*/rgb or captures/*/images files for backgrounds")
+            raise PoseInputError(f"{index.index_path}: no {samples.split}/*/rgb or captures/*/images files for backgrounds")
         # the observed object: the mesh, white, no ambient; albedo/ambient/light are applied per sample
         meshes = load_renderers(self.root, "mesh", self.obj_ids)
         self.white = {o: MeshRenderer(r.mesh, albedo=(1.0, 1.0, 1.0), ambient=0.0) for o, r in meshes.items()}
@@ -131,11 +132,19 @@ class SyntheticSamples:
                 w, h = Image.open(self.root / samples.dataset.samples[s.image].rgb).size
                 cams[s.image] = (s.K, (w, h))
         self.cameras = [cams[k] for k in sorted(cams)]
-        # object box sizes (geometric mean side of the full projected box, pixels) seen in the split
+        # object box sizes (geometric mean side of the full projected box, pixels) seen in the split;
+        # an instance reaching behind the camera (a close object, still partly visible) has no
+        # finite full box and gives no size
         sizes = []
         for s in samples.items:
-            b = project_boxes(s.K, s.T_cam_obj[None], samples.points[s.obj_id])[0]
+            try:
+                b = project_boxes(s.K, s.T_cam_obj[None], samples.points[s.obj_id])[0]
+            except ValueError:
+                continue
             sizes.append(np.sqrt((b[2] - b[0]) * (b[3] - b[1])))
+        if not sizes:
+            raise PoseInputError(f"{index.index_path}: no {samples.split} object wholly in front of the camera "
+                             "to take synthetic box sizes from")
         self.box_sizes = np.asarray(sizes, dtype=np.float64)
         self._images: OrderedDict[int, torch.Tensor] = OrderedDict()
         self._image_cache = image_cache
