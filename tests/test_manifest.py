@@ -55,6 +55,18 @@ BAD = [
     ("fov_out_of_range", lambda d: _set(d, "capture.fov_deg", 200), "capture.fov_deg: expected a number < 180"),
     ("seed_not_int", lambda d: _set(d, "seed", 1.5), "seed: expected an integer"),
     ("no_objects", lambda d: _set(d, "objects", []), "objects: expected at least 1 entries"),
+    # YAML's .inf and .nan pass a bare "is a number" check and fail only inside Blender
+    ("infinite_number", lambda d: _set(d, "capture.room.half_size", float("inf")), "capture.room.half_size: expected a finite number, got inf"),
+    ("integer_beyond_float", lambda d: _set(d, "capture.fov_deg", 10**400), "capture.fov_deg: expected a finite number, got an integer of 401 digits"),
+    ("nan_number", lambda d: _set(d, "capture.lights.intensity", float("nan")), "capture.lights.intensity: expected a finite number, got nan"),
+    # counts that would take the planner's time or memory before anything is refused
+    ("huge_elevation_count", lambda d: _set(d, "capture.spheres.elevations_deg", {"min": -30, "max": 60, "count": 10**12}),
+     "capture.spheres.elevations_deg.count: expected a number <= 10000"),
+    ("too_many_capture_views", lambda d: _set(_set(d, "capture.spheres.elevations_deg", {"min": -30, "max": 60, "count": 500}),
+                                              "capture.spheres.azimuths", 1000),
+     "capture.spheres: expected at most 1,000,000 views per object (radii x elevations x azimuths), got 1,500,000"),
+    ("huge_scene_count", lambda d: _set(d, "scenes.0.count", 10**12), "scenes[0].count: expected a number <= 100000"),
+    ("huge_views_per_scene", lambda d: _set(d, "scenes.1.views_per_scene", 10**12), "scenes[1].views_per_scene: expected a number <= 10000"),
 ]
 
 

@@ -89,13 +89,18 @@ class ObjectSpec:
             raise SchemaError(f"{path}.id", "a library takes 'library.id_offset', not 'id'")
 
 
+# Far above any capture or scene set one build makes, and far below what would take the planner
+# minutes or the memory of the machine (it plans about 1 ms and 7 kB per scene).
+MAX_CAPTURE_VIEWS = 1_000_000
+
+
 @dataclass(frozen=True)
 class LinearRange:
     """``count`` values evenly spaced from ``min`` to ``max`` inclusive."""
 
     min: float
     max: float
-    count: int = field(metadata={"ge": 1})
+    count: int = field(metadata={"ge": 1, "le": 10_000})
 
     def check(self, path: str) -> None:
         if self.max < self.min:
@@ -113,10 +118,13 @@ class SpheresSpec:
     radii: tuple[float, ...] = field(default=(1.5, 2.0, 2.6), metadata={"gt": 0, "min_len": 1})
     unit: Literal["diameter", "m"] = "diameter"
     elevations_deg: Union[tuple[float, ...], LinearRange] = (-20.0, 10.0, 40.0, 70.0)
-    azimuths: int = field(default=8, metadata={"ge": 1})
+    azimuths: int = field(default=8, metadata={"ge": 1, "le": 10_000})
     stagger: bool = True
 
     def check(self, path: str) -> None:
+        if self.views_per_sphere() * len(self.radii) > MAX_CAPTURE_VIEWS:  # before any list is built
+            raise SchemaError(path, f"expected at most {MAX_CAPTURE_VIEWS:,} views per object (radii x elevations x "
+                              f"azimuths), got {self.views_per_sphere() * len(self.radii):,}")
         if list(self.radii) != sorted(set(self.radii)):
             raise SchemaError(f"{path}.radii", f"expected distinct radii in increasing order, got {list(self.radii)}")
         if self.unit == "diameter" and self.radii[0] <= 0.5:
@@ -130,7 +138,8 @@ class SpheresSpec:
         return e.values() if isinstance(e, LinearRange) else list(e)
 
     def views_per_sphere(self) -> int:
-        return len(self.elevation_list()) * self.azimuths
+        e = self.elevations_deg
+        return (e.count if isinstance(e, LinearRange) else len(e)) * self.azimuths
 
 
 @dataclass(frozen=True)

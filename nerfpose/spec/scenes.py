@@ -24,6 +24,8 @@ def _check_range(path: str, pair: tuple[float, float]) -> None:
 DEFAULT_RADIUS_M = (0.35, 0.6)
 SPLIT_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 RESERVED_FOLDERS = ("models", "captures", "logs", "records", "nerf")
+# scenes per section: planning 100 000 takes about 2 min and 0.7 GB here; more is split over sections
+MAX_SCENES = 100_000
 
 
 @dataclass(frozen=True)
@@ -201,10 +203,10 @@ class ScenesSpec:
     objects: list[int] | None = field(default=None, metadata={"min_len": 1})
     size_groups: Literal["none", "auto"] | list[list[int]] = "none"
     size_ratio: float = field(default=3.0, metadata={"gt": 1})
-    count: int = field(default=4, metadata={"ge": 1})
+    count: int = field(default=4, metadata={"ge": 1, "le": MAX_SCENES})
     scenes_per_job: int = field(default=4, metadata={"ge": 1})
     objects_per_scene: tuple[int, int] = field(default=(2, 4), metadata={"ge": 1})
-    views_per_scene: int = field(default=4, metadata={"ge": 1})
+    views_per_scene: int = field(default=4, metadata={"ge": 1, "le": 10_000})
     resolution: tuple[int, int] = (128, 128)  # width, height in pixels
     fov_deg: float = field(default=50.0, metadata={"gt": 0, "lt": 180})
     samples: int | None = field(default=None, metadata={"ge": 1})

@@ -9,6 +9,7 @@ dataclass, a union, Optional, or a free-form dict) and optional bounds in its me
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
@@ -109,8 +110,14 @@ def convert(tp: Any, data: Any, path: str, meta: typing.Mapping | None = None) -
     if tp is float:
         if isinstance(data, bool) or not isinstance(data, (int, float)):
             raise SchemaError(path, f"expected a number, got {data!r}")
-        _check_bounds(float(data), meta, path)
-        return float(data)
+        try:
+            value = float(data)
+        except OverflowError:  # an integer literal beyond float range
+            raise SchemaError(path, f"expected a finite number, got an integer of {len(str(abs(data)))} digits") from None
+        if not math.isfinite(value):  # YAML's .inf / .nan: no field has a meaning for them
+            raise SchemaError(path, f"expected a finite number, got {value!r}")
+        _check_bounds(value, meta, path)
+        return value
     if tp is str:
         if not isinstance(data, str) or not data:
             raise SchemaError(path, f"expected a non-empty string, got {data!r}")
