@@ -209,14 +209,15 @@ def test_cli_init_keeps_the_earlier_crop_and_loss_unless_given(data, tmp_path):
     assert tuple(given["crop_size"]) == CROP and given["loss_scale"] == "metres" and given["rotation_weight"] == 2.0
 
 
-@pytest.mark.parametrize("case", ["split", "renderer", "stage", "init_stage", "init_file", "init_scale", "existing_run"])
+@pytest.mark.parametrize("case", ["split", "renderer", "stage", "init_stage", "init_file", "init_scale", "existing_run", "lr_nan"])
 def test_bad_input_exits_2_naming_it(data, tmp_path, capsys, case):
     root, _, _ = data
     out = tmp_path / "run"
     args = {"--dataset": str(root), "--stage": "refiner", "--renderer": "mesh", "--out": str(out), "--steps": "1"}
     expect = {"split": "val/", "renderer": "--renderer 'phong'", "stage": "--stage 'detector'",
               "init_stage": "expected a refiner checkpoint", "init_file": "not-a-ckpt.pt",
-              "init_scale": "--xy-output-scale says 2", "existing_run": "--resume"}[case]
+              "init_scale": "--xy-output-scale says 2", "existing_run": "--resume",
+              "lr_nan": "--lr nan: expected a finite learning rate > 0"}[case]
     extra = ["--backbone", "narrow", "--crop", "32", "24", "--quiet"]
     if case == "split":
         args["--split"] = "val"
@@ -239,6 +240,8 @@ def test_bad_input_exits_2_naming_it(data, tmp_path, capsys, case):
         bad = tmp_path / "not-a-ckpt.pt"
         bad.write_bytes(b"not a checkpoint")
         args["--init"] = str(bad)
+    elif case == "lr_nan":  # argparse's float() takes 'nan': torch's Adam refused it only after loading the data
+        args["--lr"] = "nan"
     elif case == "existing_run":
         out.mkdir()
         (out / "checkpoint.pt").write_bytes(b"earlier run")
@@ -297,6 +300,20 @@ def test_lr_decay_steps_schedule():
                       ({"lr_decay": 0.0}, "--lr-decay 0.0"), ({"lr_decay": 2.0}, "--lr-decay 2.0")):
         with pytest.raises(PoseInputError, match=name):
             TrainConfig(**bad).validate()
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("lr", float("inf"), "--lr inf"), ("lr", 0.0, "--lr 0.0"), ("minutes", float("inf"), "--minutes inf"),
+    ("warmup_steps", -5, "--warmup-steps -5"), ("rotation_weight", float("inf"), "--rotation-weight inf"),
+    ("xy_output_scale", float("nan"), "--xy-output-scale nan"), ("depth_noise", float("nan"), "depth_noise nan"),
+    ("rot_noise_deg", -1.0, "rot_noise_deg -1.0"), ("threads", -1, "--threads -1"),
+    ("checkpoint_every", -5, "--checkpoint-every -5")])
+def test_non_finite_or_negative_settings_are_refused(field, value, message):
+    """float('nan') and float('inf') come through argparse; each would train a network of NaNs."""
+    from nerfpose.pose.errors import PoseInputError
+
+    with pytest.raises(PoseInputError, match=message.replace(".", r"\.")):
+        TrainConfig(**{field: value, "steps": 1}).validate()
 
 
 def test_resume_can_add_a_decay_step_after_its_checkpoint(data, tmp_path, capsys):

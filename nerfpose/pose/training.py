@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -149,8 +150,16 @@ class TrainConfig:
             raise PoseInputError("--steps or --minutes: one is needed")
         if self.steps is not None and self.steps < 0:
             raise PoseInputError(f"--steps {self.steps}: expected >= 0")
-        if self.minutes is not None and self.minutes <= 0:
-            raise PoseInputError(f"--minutes {self.minutes}: expected > 0")
+        if self.minutes is not None and not 0 < self.minutes < math.inf:
+            raise PoseInputError(f"--minutes {self.minutes}: expected a finite number > 0")
+        if not 0 < self.lr < math.inf:  # argparse's float() takes 'nan' and 'inf'
+            raise PoseInputError(f"--lr {self.lr}: expected a finite learning rate > 0")
+        if self.warmup_steps < 0:
+            raise PoseInputError(f"--warmup-steps {self.warmup_steps}: expected >= 0")
+        if self.threads is not None and self.threads < 0:
+            raise PoseInputError(f"--threads {self.threads}: expected >= 0 (0: torch's default)")
+        if self.checkpoint_every < 0:
+            raise PoseInputError(f"--checkpoint-every {self.checkpoint_every}: expected >= 0 (0: only at the end)")
         if self.source not in SOURCES:
             raise PoseInputError(f"--source {self.source!r}: expected one of {SOURCES}")
         if not 0.0 <= self.synthetic_fraction <= 1.0:
@@ -159,10 +168,13 @@ class TrainConfig:
             raise PoseInputError("perturbation_pool: only with --source scenes (synthetic samples never repeat)")
         if self.loss_scale not in LOSS_SCALES:
             raise PoseInputError(f"loss_scale {self.loss_scale!r}: expected one of {LOSS_SCALES}")
-        if not self.rotation_weight > 0:
-            raise PoseInputError(f"--rotation-weight {self.rotation_weight}: expected > 0")
-        if self.xy_output_scale is not None and not self.xy_output_scale > 0:
-            raise PoseInputError(f"--xy-output-scale {self.xy_output_scale}: expected > 0")
+        if not 0 < self.rotation_weight < math.inf:
+            raise PoseInputError(f"--rotation-weight {self.rotation_weight}: expected a finite number > 0")
+        if self.xy_output_scale is not None and not 0 < self.xy_output_scale < math.inf:
+            raise PoseInputError(f"--xy-output-scale {self.xy_output_scale}: expected a finite number > 0")
+        for name, v in (("rot_noise_deg", self.rot_noise_deg), ("xy_noise_m", self.xy_noise_m), ("depth_noise", self.depth_noise)):
+            if not 0 <= v < math.inf:
+                raise PoseInputError(f"{name} {v}: expected a finite number >= 0")
         if any(int(s) != s or s < 1 for s in self.lr_decay_steps) or list(self.lr_decay_steps) != sorted(set(self.lr_decay_steps)):
             raise PoseInputError(f"--lr-decay-steps {' '.join(map(str, self.lr_decay_steps))}: "
                                  "expected increasing step numbers >= 1")
