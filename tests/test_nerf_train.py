@@ -262,3 +262,15 @@ def test_cli_train_resume_eval_render(smoke_build, tmp_path, capsys):
 
     assert main(["nerf", "train", "--dataset", str(tmp_path / "nowhere"), "--object", "1", *common]) == 2
     assert "no dataset index" in capsys.readouterr().err
+
+    # the run folder stands for its checkpoint.pt, as it does for the pose commands
+    by_folder = tmp_path / "renders_by_folder"
+    assert main(["nerf", "render", "--checkpoint", str(run), "--out", str(by_folder), "--orbit", "2",
+                 "--width", "40", "--height", "30", "--spp", "4", *common]) == 0
+    assert np.array_equal(np.asarray(Image.open(by_folder / "orbit_0001.png")), np.asarray(png))
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    capsys.readouterr()
+    assert main(["nerf", "eval", "--checkpoint", str(garbage), *common]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{garbage}: not a readable checkpoint" in err, err

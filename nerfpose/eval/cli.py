@@ -46,10 +46,14 @@ def run(args: argparse.Namespace) -> int:
     from .report import run_eval
     from .results import ResultsFormatError
 
+    visib = getattr(args, "visib_gt_min", 0.1)
+    if not 0.0 <= visib <= 1.0:  # NaN too: every GT would drop out and every estimate count as a false positive
+        print(f"nerfpose eval: error: --visib-gt-min {visib}: expected a visible fraction in [0, 1]", file=sys.stderr)
+        return 2
     try:
         run_eval(args.results, args.dataset, out_dir=args.out, split=args.split,
                  targets_path=getattr(args, "targets", None),
-                 visib_gt_min=getattr(args, "visib_gt_min", 0.1),
+                 visib_gt_min=visib,
                  add_normalized=getattr(args, "add_normalized", False),
                  legacy_nocs=getattr(args, "legacy_nocs_iou", False))
     except (FileNotFoundError, ResultsFormatError, BOPFormatError) as exc:

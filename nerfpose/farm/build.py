@@ -15,7 +15,7 @@ from pathlib import Path
 from ..assets import write_bop_models
 from ..assets.meshio import EVAL_CELL_FRACTION, write_bop_models_eval
 from .estimate import estimate_job_seconds
-from .run import JobResult, failure_path, is_complete, run_dask, run_local
+from .run import JobResult, check_execution, failure_path, is_complete, run_dask, run_local
 from .index import write_index
 from .lock import BuildLock
 from ..spec.manifest import Manifest, load_manifest
@@ -112,6 +112,7 @@ def build(manifest_path: str | Path, out: str | Path | None = None, workers: int
     Raises ManifestError before writing anything, and BuildLockedError when another build
     holds the output folder.
     """
+    check_execution(workers, timeout_s, retries)
     prep = prepare(manifest_path)
     m = prep.manifest
     note = check_device(m)  # raises before anything is written

@@ -10,6 +10,7 @@ skips jobs whose markers match. Locally jobs go through joblib; on a cluster the
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -35,6 +36,18 @@ class JobResult:
     attempts: int = 0
     reason: str = ""  # for failures: exit code or signal, and the last log lines
     images: int = 0
+
+
+def check_execution(workers: int | None, timeout_s: float | None, retries: int | None) -> None:
+    """ValueError naming the option when a given worker count, timeout or retry count is unusable:
+    a negative retry count ran no attempt and failed on an empty list of reasons, a negative
+    timeout failed every job, NaN slipped through as a float."""
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers {workers}: expected an integer >= 1")
+    if timeout_s is not None and not 0 < timeout_s < math.inf:
+        raise ValueError(f"--timeout {timeout_s}: expected a finite number of seconds > 0")
+    if retries is not None and retries < 0:
+        raise ValueError(f"--retries {retries}: expected an integer >= 0")
 
 
 def marker_matches(folder: Path, spec_hash: str) -> bool:

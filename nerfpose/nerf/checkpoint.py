@@ -47,12 +47,21 @@ def save_checkpoint(path: str | Path, model: NerfModel, optimizer_state: Any = N
     return path
 
 
-def load_checkpoint(path: str | Path) -> dict:
+def checkpoint_path(path: str | Path) -> Path:
+    """A run folder (``OUT/nerf/obj_<id>``) or a checkpoint file → the checkpoint file."""
     path = Path(path)
+    return path / "checkpoint.pt" if path.is_dir() else path
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """The checkpoint's payload; ``path`` is a ``.pt`` file or a run folder holding ``checkpoint.pt``."""
+    path = checkpoint_path(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such checkpoint") from None
+    except Exception as exc:  # truncated, corrupt, or not a torch file at all
+        raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{path}: not a nerfpose NeRF checkpoint (format {payload.get('format') if isinstance(payload, dict) else type(payload)})")
     if payload.get("version") != VERSION:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -124,9 +125,10 @@ def _cmd_train_all(args) -> int:
 
 
 def _load(args):
-    from .checkpoint import load_checkpoint, model_from_checkpoint
+    from .checkpoint import checkpoint_path, load_checkpoint, model_from_checkpoint
 
     _set_threads(args.threads)
+    args.checkpoint = str(checkpoint_path(args.checkpoint))  # a run folder names its checkpoint.pt
     payload = load_checkpoint(args.checkpoint)
     model = model_from_checkpoint(payload, args.device).eval()
     return model, payload.get("meta", {})
@@ -252,7 +254,7 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
     a.set_defaults(func=run, nerf_func=_cmd_train_all)
 
     e = sub.add_parser("eval", help="PSNR and SSIM inside the object mask on a split, and a comparison sheet")
-    e.add_argument("--checkpoint", required=True, metavar="CKPT")
+    e.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint.pt, or the run folder holding it")
     e.add_argument("--split", default="test", choices=("train", "val", "test"))
     e.add_argument("--spp", type=int, default=None, help="samples per pixel (default from the config: 1)")
     e.add_argument("--no-crop", action="store_true", help="integrate the whole model box, not just the crop box")
@@ -263,7 +265,7 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
     e.set_defaults(func=run, nerf_func=_cmd_eval)
 
     r = sub.add_parser("render", help="render RGBA + depth of a split's cameras or of an orbit")
-    r.add_argument("--checkpoint", required=True, metavar="CKPT")
+    r.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint.pt, or the run folder holding it")
     r.add_argument("--out", required=True, metavar="DIR")
     r.add_argument("--split", default="test", choices=("train", "val", "test"))
     r.add_argument("--orbit", type=int, default=0, metavar="N", help="render N views on a circle instead of a split")
@@ -280,11 +282,33 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
     return p
 
 
+# (option, lowest value, highest value) of the numeric options, checked before anything is loaded:
+# argparse's float() takes 'nan' and 'inf', and a negative count or size ran on as an empty loop
+_OPTION_RANGES = (("steps", 0, None), ("minutes", 0, None), ("eval_every", 0, None), ("checkpoint_every", 0, None),
+                  ("workers", 1, None), ("timeout", 0, None), ("retries", 0, None), ("orbit", 0, None),
+                  ("elevation", -90, 90), ("distance", 0, None), ("width", 1, None), ("height", 1, None),
+                  ("spp", 1, None), ("max_views", 1, None), ("threads", 1, None))
+_STRICT = {"minutes", "timeout", "distance"}  # these must be above their lowest value
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    for name, lo, hi in _OPTION_RANGES:
+        v = getattr(args, name, None)
+        if v is None:
+            continue
+        ok = math.isfinite(v) and (v > lo if name in _STRICT else v >= lo) and (hi is None or v <= hi)
+        if not ok:
+            want = f"{'>' if name in _STRICT else '>='} {lo}" if hi is None else f"within [{lo}, {hi}]"
+            kind = "an integer" if isinstance(v, int) else "a finite number"
+            raise ValueError(f"--{name.replace('_', '-')} {v}: expected {kind} {want}")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run a parsed ``nerf`` command; dataset and checkpoint problems give one line and exit code 2."""
     from ..data.index import DatasetError
 
     try:
+        _check_options(args)
         return args.nerf_func(args)
     except (DatasetError, FileNotFoundError, ValueError) as exc:
         print(f"nerfpose nerf: error: {' '.join(str(exc).split())}", file=sys.stderr)

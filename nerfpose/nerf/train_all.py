@@ -26,7 +26,7 @@ from ..data.index import DatasetError, DatasetIndex
 from ..farm.hashing import sha256_file
 from ..farm.jobs import Job, spec_hash
 from ..farm.lock import BuildLock
-from ..farm.run import JobResult, is_complete, job_slug, run_dask, run_local
+from ..farm.run import JobResult, check_execution, is_complete, job_slug, run_dask, run_local
 from .capture_id import CAPTURE_ID_FILES
 from .config import default_config
 from .train_job import RESULT
@@ -110,6 +110,7 @@ def train_all(dataset: str | Path, workers: int = 1, scheduler: str | None = Non
               object_ids: list[int] | None = None, mode: str = "object", seed: int = 0, timeout_s: float | None = None,
               retries: int = 1, quiet: bool = False) -> int:
     """Train what is missing, write the NeRF index. Returns 0, or 1 when a job failed."""
+    check_execution(workers, timeout_s, retries)
     index = DatasetIndex.load(dataset)
     root = index.root
     # the index covers every captured object at these settings; --objects only limits what trains

@@ -1,0 +1,42 @@
+"""Numeric command-line options out of range exit 2 with one line naming the option, before
+anything is loaded or written. argparse's float() takes 'nan' and 'inf'; before these checks a
+negative --retries ended a build with a traceback, --visib-gt-min nan scored every estimate as a
+false positive, and nerf train --minutes nan trained nothing and saved the untrained model."""
+
+from __future__ import annotations
+
+import pytest
+
+from conftest import REPO
+from nerfpose.cli import main
+
+SMOKE = str(REPO / "manifests" / "smoke.yaml")
+
+CASES = [  # (argv after `nerfpose`, with OUT for the output folder; text the error must contain)
+    (["dataset", "build", SMOKE, "--out", "OUT", "--retries", "-1"], "--retries -1: expected an integer >= 0"),
+    (["dataset", "build", SMOKE, "--out", "OUT", "--workers", "0"], "--workers 0: expected an integer >= 1"),
+    (["dataset", "build", SMOKE, "--out", "OUT", "--timeout", "nan"], "--timeout nan: expected a finite number of seconds > 0"),
+    (["dataset", "build", SMOKE, "--out", "OUT", "--timeout", "-5"], "--timeout -5.0: expected a finite number of seconds > 0"),
+    (["nerf", "train", "--dataset", "OUT", "--object", "1", "--minutes", "nan"], "--minutes nan: expected a finite number > 0"),
+    (["nerf", "train", "--dataset", "OUT", "--object", "1", "--steps", "-3"], "--steps -3: expected an integer >= 0"),
+    (["nerf", "train-all", "--dataset", "OUT", "--timeout", "inf"], "--timeout inf: expected a finite number > 0"),
+    (["nerf", "render", "--checkpoint", "OUT", "--out", "OUT", "--orbit", "2", "--elevation", "nan"],
+     "--elevation nan: expected a finite number within [-90, 90]"),
+    (["nerf", "render", "--checkpoint", "OUT", "--out", "OUT", "--orbit", "2", "--distance", "-1"],
+     "--distance -1.0: expected a finite number > 0"),
+    (["nerf", "render", "--checkpoint", "OUT", "--out", "OUT", "--orbit", "-2"], "--orbit -2: expected an integer >= 0"),
+    (["eval", "--dataset", "OUT", "--split", "test", "--out", "OUT", "--visib-gt-min", "nan", "OUT/results.csv"],
+     "--visib-gt-min nan: expected a visible fraction in [0, 1]"),
+    (["eval", "--dataset", "OUT", "--split", "test", "--out", "OUT", "--visib-gt-min", "2", "OUT/results.csv"],
+     "--visib-gt-min 2.0: expected a visible fraction in [0, 1]"),
+]
+
+
+@pytest.mark.parametrize("argv,expected", CASES, ids=[" ".join(c[0][:2] + c[0][-2:]) for c in CASES])
+def test_out_of_range_option_exits_2_naming_it(tmp_path, capsys, argv, expected):
+    out = tmp_path / "out"
+    argv = [a.replace("OUT", str(out)) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and expected in err, err
+    assert not out.exists()
