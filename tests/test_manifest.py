@@ -92,6 +92,27 @@ def test_invalid_yaml_and_missing_manifest(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_duplicate_key_and_non_utf8_manifest(tmp_path, capsys):
+    """PyYAML keeps the last of two equal keys silently; a manifest saying `seed` twice would build
+    another dataset than its reader sees. Keys written beside a merge (`<<: *anchor`) still
+    override the merged ones, as the shipped manifests' test sections do."""
+    text = (REPO / "manifests" / "smoke.yaml").read_text()
+    assert "<<: *train_pbr" in text  # the merge form stays valid: the shipped manifest validates
+    lines = text.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("seed:"))
+    dup = tmp_path / "dup.yaml"
+    dup.write_text("\n".join(lines[:at + 1] + ["seed: 5"] + lines[at + 1:]) + "\n")
+    assert main(["dataset", "build", str(dup), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {dup}: line {at + 2}: duplicate key 'seed' (first at line {at + 1})", err
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"\xff\xfe\x00seed: 1\n")
+    assert main(["dataset", "build", str(binary), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {binary}: not UTF-8 text (byte 0xff at offset 0)", err
+    assert not (tmp_path / "o").exists()
+
+
 def test_unparsable_mesh_file_is_caught_before_rendering(tmp_path, capsys):
     (tmp_path / "garbage.obj").write_text("this is not an obj file\n\x00\x01")
     data = _set(smoke_data(), "objects.0.mesh", {"file": "garbage.obj", "unit": "mm"})

@@ -21,6 +21,7 @@ import yaml
 
 from .schema import SchemaError, load_dataclass
 from .scenes import ScenesSpec, validate_scenes
+from .yaml_strict import DuplicateKeyError, load_yaml
 
 MANIFEST_VERSION = 1
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff")
@@ -346,11 +347,15 @@ def load_manifest(path: str | Path) -> Manifest:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ManifestError("", f"cannot read manifest ({exc.strerror})", path) from exc
+    except UnicodeDecodeError as exc:
+        raise ManifestError("", f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})", path) from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
+    except DuplicateKeyError as exc:
+        raise ManifestError("", f"line {exc.problem_mark.line + 1}: {exc.problem}", path) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""

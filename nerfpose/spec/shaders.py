@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .yaml_strict import load_yaml
+
 DEFAULT_SHADER_DIR = Path(__file__).resolve().parents[2] / "shaders"
 
 # Our parameter name -> Principled BSDF input (Blender 5.0 names) and its valid range.
@@ -101,8 +103,8 @@ def _check_family_rules(family: str, params: dict, where: str) -> None:
 def load_preset_file(path: Path) -> dict[str, ShaderPreset]:
     """Parse and check one preset file; returns ``{family/name: preset}``."""
     try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
+        doc = load_yaml(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise ShaderError(f"{path}: cannot read shader presets ({exc})") from exc
     if not isinstance(doc, dict) or "family" not in doc or not isinstance(doc.get("presets"), dict):
         raise ShaderError(f"{path}: expected keys 'family' and 'presets' (a mapping)")
