@@ -255,7 +255,15 @@ def test_experiment_section_errors_name_the_field_before_anything_is_written(tmp
     data["experiment"]["finetune"]["render_input"] = "normals"
     res = experiment(write_manifest(tmp_path / "i.yaml", data), tmp_path / "i")
     assert res.returncode == 2 and "experiment.finetune.render_input" in res.stderr and "'normals'" in res.stderr
-    assert not any((tmp_path / d).exists() for d in ("a", "b", "c", "d", "e", "f", "g", "h", "i"))
+    # what `pose train` refused only after the build and the NeRFs had run
+    for name, (key, value) in {"j": ("backbone", "resnet9000"), "k": ("threads", -1), "l": ("crop", [8, 8]),
+                               "m": ("device", "tpu")}.items():
+        data = tiny_experiment()
+        data["experiment"]["pose"][key] = value
+        res = experiment(write_manifest(tmp_path / f"{name}.yaml", data), tmp_path / name)
+        assert res.returncode == 2 and f"experiment.pose.{key}" in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1
+    assert not any((tmp_path / d).exists() for d in "abcdefghijklm")
 
 
 def test_stage_keys_leave_unset_loss_fields_out():

@@ -7,6 +7,7 @@ materials compared (glass, metal) come from each test object's shader family.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 from ..pose.render_input import RENDER_INPUTS
@@ -95,7 +96,18 @@ class PoseSpec:
     device: str = "auto"
     # torch CPU threads of the pose steps (None: torch's default); on a shared 2-core machine one
     # thread is faster than two (nerfpose/nerf/README.md, "Threads")
-    threads: int | None = None
+    threads: int | None = field(default=None, metadata={"ge": 1})
+
+    def check(self, path: str) -> None:
+        # what `pose train` would refuse only after the build and the NeRFs, refused here
+        from ..pose.networks import BACKBONES
+
+        if self.backbone not in BACKBONES:
+            raise SchemaError(f"{path}.backbone", f"expected one of {', '.join(map(repr, BACKBONES))}, got {self.backbone!r}")
+        if min(self.crop) < 16:
+            raise SchemaError(f"{path}.crop", f"expected at least 16 x 16 pixels, got {list(self.crop)}")
+        if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device):
+            raise SchemaError(f"{path}.device", f"expected 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
 
 
 @dataclass(frozen=True)
