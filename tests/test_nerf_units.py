@@ -191,3 +191,22 @@ def test_masked_metrics():
     assert psnr(a, a + 0.1, m) == pytest.approx(20.0)
     assert ssim(a, b, m) == pytest.approx(1.0)
     assert ssim(a, a * 0.5, m) < 0.95
+
+
+def test_device_rule_refuses_devices_this_machine_lacks():
+    """One rule for the NeRF and pose stages: a named device must exist here, else one clear error
+    (torch's own came later, as a traceback from deep inside a .to() call)."""
+    import torch
+
+    from nerfpose.nerf.checkpoint import resolve_device
+    from nerfpose.pose.checkpoint import resolve_device as pose_device
+    from nerfpose.pose.errors import PoseInputError
+
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(ValueError, match="device 'tpu': expected auto, cpu, cuda or cuda:N"):
+        resolve_device("tpu")
+    with pytest.raises(ValueError, match="device 'cuda:99'"):  # no machine here has 100 GPUs
+        resolve_device("cuda:99")
+    with pytest.raises(PoseInputError, match="--device 'cuda:99'"):
+        pose_device("cuda:99")

@@ -20,12 +20,24 @@ VERSION = 1
 
 
 def resolve_device(device: str | torch.device = "auto") -> torch.device:
-    """``"auto"``: CUDA when available, else CPU; otherwise the named device."""
+    """``"auto"``: CUDA when available, else CPU; otherwise the named device, which must exist here
+    (ValueError naming it otherwise: torch would fail later, deep in a .to() call)."""
     if isinstance(device, torch.device):
         return device
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise ValueError(f"device {device!r}: expected auto, cpu, cuda or cuda:N") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r}: torch sees no CUDA GPU on this machine (use auto or cpu)")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: this machine has {torch.cuda.device_count()} CUDA GPU(s)")
+    elif dev.type != "cpu":
+        raise ValueError(f"device {device!r}: expected auto, cpu, cuda or cuda:N")
+    return dev
 
 
 def save_checkpoint(path: str | Path, model: NerfModel, optimizer_state: Any = None, trainer_state: dict | None = None,

@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from ..nerf.checkpoint import resolve_device  # noqa: F401 (one device rule for both stages)
+from ..nerf.checkpoint import resolve_device as _resolve_device
 from .errors import PoseInputError
 
 FORMAT = "nerfpose.pose"
@@ -26,6 +26,14 @@ VERSION = 1
 CHECKPOINT_NAME = "checkpoint.pt"
 CONFIG_NAME = "config.json"
 HEADS = ("coarse", "refiner")
+
+
+def resolve_device(device: str | torch.device = "auto") -> torch.device:
+    """The NeRF stage's device rule (one for both stages), its refusal a PoseInputError."""
+    try:
+        return _resolve_device(device)
+    except ValueError as exc:
+        raise PoseInputError(f"--{exc}") from None
 
 
 def checkpoint_file(path: str | Path) -> Path:

@@ -154,6 +154,7 @@ class TrainConfig:
             raise PoseInputError(f"--minutes {self.minutes}: expected a finite number > 0")
         if not 0 < self.lr < math.inf:  # argparse's float() takes 'nan' and 'inf'
             raise PoseInputError(f"--lr {self.lr}: expected a finite learning rate > 0")
+        resolve_device(self.device)  # a device this machine lacks: refused before the data loads
         if self.warmup_steps < 0:
             raise PoseInputError(f"--warmup-steps {self.warmup_steps}: expected >= 0")
         if self.threads is not None and self.threads < 0:
