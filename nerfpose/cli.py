@@ -27,9 +27,20 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# a path given on the command line that cannot be used as asked: a file where an output folder
+# goes, a folder where a file goes, no permission. Every verb's own handler has let these through.
+PATH_ERRORS = (FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except PATH_ERRORS as exc:
+        what = {FileExistsError: "exists and is not a folder", NotADirectoryError: "a file stands where a folder is needed",
+                IsADirectoryError: "is a folder, expected a file"}.get(type(exc), exc.strerror)
+        print(f"nerfpose {args.command}: error: {exc.filename}: {what}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -128,7 +128,13 @@ def build(manifest_path: str | Path, out: str | Path | None = None, workers: int
         for w in prep.warnings:
             print(f"warning: {w}", file=sys.stderr)
     out_root = Path(out) if out else default_output(m)
-    out_root.mkdir(parents=True, exist_ok=True)
+    where = "--out" if out else "output"
+    if out_root.exists() and not out_root.is_dir():
+        raise ValueError(f"{where} {out_root}: exists and is not a folder")
+    try:
+        out_root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{where} {out_root}: cannot create the folder ({exc.strerror})") from None
     out_root = out_root.resolve()
     with BuildLock(out_root) as lock:
         if lock.took_over and mode != "json":

@@ -1,5 +1,7 @@
-"""Numeric command-line options out of range exit 2 with one line naming the option, before
-anything is loaded or written. argparse's float() takes 'nan' and 'inf'; before these checks a
+"""Command-line input errors exit 2 with one line naming the option or path, before anything is
+written.
+
+Numeric options out of range are refused before anything is loaded. argparse's float() takes 'nan' and 'inf'; before these checks a
 negative --retries ended a build with a traceback, --visib-gt-min nan scored every estimate as a
 false positive, and nerf train --minutes nan trained nothing and saved the untrained model."""
 
@@ -40,3 +42,20 @@ def test_out_of_range_option_exits_2_naming_it(tmp_path, capsys, argv, expected)
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and expected in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["dataset", "build", SMOKE, "--out", "FILE"],
+    ["pose", "train", "--dataset", "DATA", "--stage", "refiner", "--renderer", "mesh", "--out", "FILE", "--steps", "0",
+     "--crop", "32", "24", "--quiet"],
+    ["nerf", "train", "--dataset", "DATA", "--object", "1", "--out", "FILE", "--steps", "0", "--quiet"],
+], ids=["dataset build", "pose train", "nerf train"])
+def test_an_output_folder_that_is_a_file_exits_2_naming_it(smoke_build, tmp_path, capsys, argv):
+    """Each verb made its output folder with mkdir and let FileExistsError through as a traceback."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("in the way\n")
+    argv = [str(blocker) if a == "FILE" else str(smoke_build) if a == "DATA" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{blocker}: exists and is not a folder" in err, err
+    assert blocker.read_text() == "in the way\n" and sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
