@@ -113,6 +113,27 @@ def test_duplicate_key_and_non_utf8_manifest(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_unreadable_texture_image_is_caught_before_rendering(tmp_path, capsys):
+    """Blender renders a texture it cannot load as solid magenta and the job still succeeds, so a
+    broken file in a texture folder made a whole capture magenta; it is refused up front."""
+    from PIL import Image
+
+    folder = tmp_path / "textures"
+    folder.mkdir()
+    Image.new("RGB", (8, 8), (90, 120, 30)).save(folder / "good.png")
+    (folder / "broken.png").write_bytes(b"not an image at all")
+    data = smoke_data(capture={"room": {"textures": "textures"}})
+    manifest = tmp_path / "m.yaml"
+    manifest.write_text(yaml.safe_dump(data, sort_keys=False))
+    assert main(["dataset", "build", str(manifest), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert f"capture.room.textures: {folder / 'broken.png'}: not a readable image" in err, err
+    assert not (tmp_path / "out").exists()
+    (folder / "broken.png").unlink()
+    assert main(["dataset", "validate", str(manifest)]) == 0  # the good image alone is a valid folder
+
+
 def test_unparsable_mesh_file_is_caught_before_rendering(tmp_path, capsys):
     (tmp_path / "garbage.obj").write_text("this is not an obj file\n\x00\x01")
     data = _set(smoke_data(), "objects.0.mesh", {"file": "garbage.obj", "unit": "mm"})

@@ -14,6 +14,23 @@ from PIL import Image
 DEPTH_CHANNEL = "Y"
 
 
+def image_problem(path: str | Path) -> str | None:
+    """None when ``path`` opens as an image (EXR header, or PIL's header parse and integrity check);
+    else a short reason. Cheap: nothing is decoded in full. Blender renders an image it cannot
+    load as solid magenta without failing the job, so texture folders are checked up front."""
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".exr":
+            with OpenEXR.File(str(path), header_only=True):
+                pass
+        else:
+            with Image.open(path) as im:
+                im.verify()
+    except Exception as exc:  # PIL and OpenEXR raise many types; all mean "not readable"
+        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": ")
+    return None
+
+
 def write_depth_exr(path: str | Path, depth_m: np.ndarray) -> None:
     """Write an (h, w) planar depth map in metres as a float32 single-channel EXR."""
     depth = np.ascontiguousarray(depth_m, dtype=np.float32)

@@ -402,8 +402,15 @@ def check_texture_folder(manifest: Manifest, value: str, where: str) -> None:
     folder = manifest.resolve(value)
     if not folder.is_dir():
         raise SchemaError(where, f"expected 'procedural' or an existing folder of images, got {value!r}")
-    if not texture_images(folder):
+    images = texture_images(folder)
+    if not images:
         raise SchemaError(where, f"folder {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+    from ..formats.images import image_problem  # here: PIL and OpenEXR only when a folder is given
+
+    for img in images:
+        problem = image_problem(img)
+        if problem:
+            raise SchemaError(where, f"{img}: not a readable image ({problem})")
 
 
 def texture_images(folder: Path) -> list[Path]:
