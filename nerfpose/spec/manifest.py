@@ -276,6 +276,8 @@ class Manifest:
     def check(self, path: str) -> None:
         if self.version != MANIFEST_VERSION:
             raise SchemaError("version", f"expected {MANIFEST_VERSION}, got {self.version}")
+        if not DATASET_NAME.match(self.name):  # it names the default output folder, build/<name>
+            raise SchemaError("name", f"expected letters, digits, '.', '-' or '_' (a folder name, no path), got {self.name!r}")
         _check_unique_ids([(f"objects[{i}].id", o.id) for i, o in enumerate(self.objects) if o.id is not None])
 
     def resolve(self, relpath: str) -> Path:
@@ -292,6 +294,7 @@ def _check_unique_ids(entries: list[tuple[str, int]]) -> None:
         seen[oid] = where
 
 
+DATASET_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 _UNSET_VAR = re.compile(r"\$\{?([A-Za-z_][A-Za-z0-9_]*)\}?")
 
 
