@@ -59,3 +59,19 @@ def test_an_output_folder_that_is_a_file_exits_2_naming_it(smoke_build, tmp_path
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"{blocker}: exists and is not a folder" in err, err
     assert blocker.read_text() == "in the way\n" and sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+
+
+def test_status_verify_and_stats_take_the_manifest_for_its_output(smoke_build, tmp_path, capsys):
+    """`dataset status MANIFEST` said "no build was started in this folder": the verbs that read an
+    output folder now also take the manifest it was built from (its `output`)."""
+    import yaml
+
+    data = yaml.safe_load((REPO / "manifests" / "smoke.yaml").read_text())
+    data["output"] = str(smoke_build)
+    manifest = tmp_path / "smoke_here.yaml"
+    manifest.write_text(yaml.safe_dump(data, sort_keys=False))
+    for verb in ("status", "verify"):
+        assert main(["dataset", verb, str(smoke_build)]) == 0
+        by_folder = capsys.readouterr().out
+        assert main(["dataset", verb, str(manifest)]) == 0
+        assert capsys.readouterr().out == by_folder

@@ -73,8 +73,24 @@ def _hms(seconds: float) -> str:
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
+def _output_folder(value: str) -> str:
+    """OUT, or a manifest standing for its output folder (``output``, else build/<name>): users
+    who built with ``dataset build MANIFEST`` ask about it the same way."""
+    from pathlib import Path
+
+    path = Path(value)
+    if path.is_file() and path.suffix.lower() in (".yaml", ".yml"):
+        from ..spec.manifest import load_manifest
+        from .build import default_output
+
+        return str(default_output(load_manifest(path)).resolve())
+    return value
+
+
 def _cmd_verify(args) -> int:
     from .index import verify
+
+    args.out = _output_folder(args.out)
 
     problems = verify(args.out)
     for p in problems:
@@ -89,6 +105,7 @@ def _cmd_verify(args) -> int:
 def _cmd_status(args) -> int:
     from .build import status
 
+    args.out = _output_folder(args.out)
     rows, manifest = status(args.out)
     if args.json:
         print(json.dumps({"manifest": manifest, "jobs": rows}, indent=1))
@@ -106,6 +123,7 @@ def _cmd_stats(args) -> int:
     from ..viz.stats import plot_stats
     from .stats import dataset_stats, format_table
 
+    args.out = _output_folder(args.out)
     stats = dataset_stats(args.out)
     summaries = [s.summary(args.min_box_px) for s in stats.values()]
     png = plot_stats(stats, args.png or Path(args.out) / "stats.png", args.min_box_px)
@@ -139,14 +157,14 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
     pl.add_argument("--json", action="store_true")
     pl.set_defaults(func=_user_errors(_cmd_plan))
     ve = ds.add_parser("verify", help="re-check every file listed in OUT/dataset.json")
-    ve.add_argument("out")
+    ve.add_argument("out", help="output folder, or the manifest it was built from")
     ve.set_defaults(func=_user_errors(_cmd_verify))
     st = ds.add_parser("status", help="done, pending and failed jobs of an output folder")
-    st.add_argument("out")
+    st.add_argument("out", help="output folder, or the manifest it was built from")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=_user_errors(_cmd_status))
     sa = ds.add_parser("stats", help="per split: box sizes, visible fractions, exposure, objects per image, pose coverage")
-    sa.add_argument("out")
+    sa.add_argument("out", help="output folder, or the manifest it was built from")
     sa.add_argument("--png", help="where to draw the figures (default: OUT/stats.png)")
     sa.add_argument("--min-box-px", type=int, default=24, help="box side the '>=min' column counts (default 24)")
     sa.add_argument("--json", action="store_true", help="print the summaries as JSON instead of the table")
