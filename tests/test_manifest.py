@@ -133,6 +133,13 @@ def test_unreadable_texture_image_is_caught_before_rendering(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
     (folder / "broken.png").unlink()
     assert main(["dataset", "validate", str(manifest)]) == 0  # the good image alone is a valid folder
+    Image.new("RGB", (64, 64), (200, 10, 10)).save(folder / "whole.jpg", quality=90)
+    (folder / "cut.jpg").write_bytes((folder / "whole.jpg").read_bytes()[:300])  # a download cut short
+    capsys.readouterr()
+    assert main(["dataset", "validate", str(manifest)]) == 2
+    assert f"{folder / 'cut.jpg'}: not a readable image" in capsys.readouterr().err
+    (folder / "cut.jpg").unlink()
+    assert main(["dataset", "validate", str(manifest)]) == 0  # the whole JPEG passes
 
 
 def test_unparsable_mesh_file_is_caught_before_rendering(tmp_path, capsys):

@@ -15,9 +15,10 @@ DEPTH_CHANNEL = "Y"
 
 
 def image_problem(path: str | Path) -> str | None:
-    """None when ``path`` opens as an image (EXR header, or PIL's header parse and integrity check);
-    else a short reason. Cheap: nothing is decoded in full. Blender renders an image it cannot
-    load as solid magenta without failing the job, so texture folders are checked up front."""
+    """None when ``path`` opens as an image (EXR header; PIL's header parse and integrity check,
+    and for JPEG a decode at 1/8 scale, which verify skips); else a short reason. Cheap: nothing
+    is decoded in full. Blender renders an image it cannot load as solid magenta without failing
+    the job, so texture folders are checked up front."""
     path = Path(path)
     try:
         if path.suffix.lower() == ".exr":
@@ -26,6 +27,10 @@ def image_problem(path: str | Path) -> str | None:
         else:
             with Image.open(path) as im:
                 im.verify()
+            with Image.open(path) as im:
+                if im.format == "JPEG":  # a truncated JPEG passes verify
+                    im.draft("RGB", (max(1, im.width // 8), max(1, im.height // 8)))
+                    im.load()
     except Exception as exc:  # PIL and OpenEXR raise many types; all mean "not readable"
         return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": ")
     return None
