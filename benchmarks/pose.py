@@ -43,7 +43,7 @@ sys.path.insert(0, str(REPO))
 from nerfpose.data.index import DatasetIndex  # noqa: E402
 from nerfpose.eval.report import run_eval  # noqa: E402
 from nerfpose.formats.bop_read import read_model_points, read_models_info  # noqa: E402
-from nerfpose.pose.checkpoint import load_pose_checkpoint  # noqa: E402
+from nerfpose.pose.checkpoint import load_pose_checkpoint, resolve_device  # noqa: E402
 from nerfpose.pose.detections import load_inputs  # noqa: E402
 from nerfpose.pose.errors import PoseInputError  # noqa: E402
 from nerfpose.pose.hypotheses import N_COARSE_ROTATIONS  # noqa: E402
@@ -284,6 +284,14 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     if not (Path(args.dataset) / "dataset.json").is_file():
         print(f"benchmarks/pose.py: {args.dataset}/dataset.json not found (build the dataset first: make dataset)", file=sys.stderr)
+        return 2
+    try:  # the device and the given checkpoints, before anything is written
+        resolve_device(args.device)
+        for run, head in ((args.coarse, "coarse"), (args.refiner, "refiner"), (args.nerf_refiner, "refiner")):
+            if run:
+                load_pose_checkpoint(run, "cpu", head=head)
+    except PoseInputError as exc:
+        print(f"benchmarks/pose.py: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     out_path = Path(args.out)
     if out_path.is_dir():  # a folder: write into it rather than fail after the whole benchmark

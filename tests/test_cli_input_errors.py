@@ -75,3 +75,22 @@ def test_status_verify_and_stats_take_the_manifest_for_its_output(smoke_build, t
         by_folder = capsys.readouterr().out
         assert main(["dataset", verb, str(manifest)]) == 0
         assert capsys.readouterr().out == by_folder
+
+
+@pytest.mark.parametrize("extra,expected", [
+    (["--refiner", "NOWHERE"], "NOWHERE: no such pose checkpoint"),
+    (["--refiner", "NOWHERE", "--device", "tpu"], "--device 'tpu': expected auto, cpu, cuda or cuda:N"),
+])
+def test_pose_benchmark_refuses_bad_checkpoints_and_devices_before_writing(smoke_build, tmp_path, capsys, extra, expected):
+    """benchmarks/pose.py raised a PoseInputError traceback after making its work folder."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("pose_benchmark", REPO / "benchmarks" / "pose.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    extra = [str(tmp_path / "nowhere") if a == "NOWHERE" else a for a in extra]
+    out = tmp_path / "report" / "pose.json"
+    assert bench.main(["--dataset", str(smoke_build), "--parts", "a", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and expected.replace("NOWHERE", str(tmp_path / "nowhere")) in err, err
+    assert not (tmp_path / "report").exists()
