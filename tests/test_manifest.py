@@ -176,3 +176,16 @@ def test_elevation_range_form(tmp_path):
     (tmp_path / "m.yaml").write_text(yaml.safe_dump(data))
     m = load_manifest(tmp_path / "m.yaml")
     assert m.capture.spheres.elevation_list() == [-30.0, 0.0, 30.0, 60.0]
+
+
+def test_a_manifest_that_renders_nothing_is_warned_about(tmp_path):
+    from nerfpose.farm.build import prepare
+
+    data = smoke_data(scenes=None)
+    for obj in data["objects"]:
+        obj["capture"] = False
+    manifest = tmp_path / "nothing.yaml"
+    manifest.write_text(yaml.safe_dump(data, sort_keys=False))
+    prep = prepare(manifest)
+    assert prep.jobs == [] and any(w.startswith("nothing to render") for w in prep.warnings)
+    assert not any(w.startswith("nothing to render") for w in prepare(REPO / "manifests" / "smoke.yaml").warnings)

@@ -45,7 +45,12 @@ def prepare(manifest_path: str | Path) -> Prepared:
     manifest_path = Path(manifest_path)
     manifest = load_manifest(manifest_path)
     resolved = resolve_objects(manifest, manifest_path)
-    return Prepared(manifest_path, manifest, resolved.assets, plan(manifest, resolved.assets), resolved.warnings)
+    jobs = plan(manifest, resolved.assets)
+    warnings = list(resolved.warnings)
+    if not jobs:  # valid (models/ alone), but rarely what was meant
+        warnings.append("nothing to render: no object is captured (all 'capture: false') and there is no scenes section; "
+                        "the build writes models/ only")
+    return Prepared(manifest_path, manifest, resolved.assets, jobs, warnings)
 
 
 def write_models(manifest: Manifest, assets: dict, out_root: Path) -> None:
