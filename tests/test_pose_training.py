@@ -307,7 +307,7 @@ def test_lr_decay_steps_schedule():
     ("warmup_steps", -5, "--warmup-steps -5"), ("rotation_weight", float("inf"), "--rotation-weight inf"),
     ("xy_output_scale", float("nan"), "--xy-output-scale nan"), ("depth_noise", float("nan"), "depth_noise nan"),
     ("rot_noise_deg", -1.0, "rot_noise_deg -1.0"), ("threads", -1, "--threads -1"),
-    ("checkpoint_every", -5, "--checkpoint-every -5")])
+    ("checkpoint_every", -5, "--checkpoint-every -5"), ("seed", -1, "--seed -1")])
 def test_non_finite_or_negative_settings_are_refused(field, value, message):
     """float('nan') and float('inf') come through argparse; each would train a network of NaNs."""
     from nerfpose.pose.errors import PoseInputError

@@ -157,6 +157,8 @@ class TrainConfig:
         resolve_device(self.device)  # a device this machine lacks: refused before the data loads
         if self.warmup_steps < 0:
             raise PoseInputError(f"--warmup-steps {self.warmup_steps}: expected >= 0")
+        if self.seed < 0:  # numpy's generators refuse it, after the data has loaded
+            raise PoseInputError(f"--seed {self.seed}: expected >= 0")
         if self.threads is not None and self.threads < 0:
             raise PoseInputError(f"--threads {self.threads}: expected >= 0 (0: torch's default)")
         if self.checkpoint_every < 0:
