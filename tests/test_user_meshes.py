@@ -150,6 +150,22 @@ def test_validate_warns_about_sizes_without_rendering(tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith("warning: objects[0] (id 7, crate): diameter 5.39 m is outside 5 mm - 2 m"), err
 
 
+def test_nan_vertices_dropped_by_the_loader_are_warned_about(tmp_path, capsys):
+    """trimesh drops a vertex with a NaN coordinate and every face using it, silently; the object
+    keeps the rest (a tetrahedron here) and validation says what was dropped."""
+    tetra = "v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0 0 0.05\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
+    (tmp_path / "clean.obj").write_text(tetra)
+    (tmp_path / "holed.obj").write_text(tetra + "v nan 0.01 0.01\nf 1 2 5\n")
+    for name, warned in (("clean", False), ("holed", True)):
+        data = smoke_data(objects=[{"id": 7, "mesh": {"file": f"{name}.obj", "unit": "m"}, "shader": "metal/copper"}])
+        data.pop("scenes", None)
+        manifest = write_manifest(tmp_path / f"{name}.yaml", data)
+        assert main(["dataset", "validate", str(manifest)]) == 0
+        err = capsys.readouterr().err
+        expected = f"{tmp_path / 'holed.obj'}: 1 vertices with a NaN or infinite coordinate were dropped"
+        assert (expected in err) == warned, err
+
+
 @pytest.mark.parametrize("name,obj,what", [
     ("collinear", "v 0 0 0\nv 0.05 0 0\nv 0.1 0 0\nv 0.02 0 0\nf 1 2 3\nf 1 3 4\n", "all vertices lie on a line"),
     ("single_quad", "v 0 0 0\nv 0.05 0 0\nv 0.05 0.03 0\nv 0 0.03 0\nf 1 2 3 4\n", "all vertices lie on a plane"),

@@ -227,6 +227,19 @@ def load_mesh(
     )
 
 
+def count_nonfinite_vertices(path: str | Path) -> int:
+    """Vertices with a NaN or infinite coordinate in the file as written. ``load_mesh`` never sees
+    them: trimesh's processing drops them and every face that uses them, without a word. A second,
+    unprocessed read of the file, so only for reporting (a warning)."""
+    ext = Path(path).suffix.lower()
+    try:
+        scene = trimesh.load_scene(str(path), file_type=ext[1:], process=False)
+    except Exception:  # load_mesh has read it already; a reader that fails here reports nothing
+        return 0
+    return int(sum((~np.isfinite(np.asarray(g.vertices, dtype=np.float64))).any(axis=1).sum()
+                   for g in scene.geometry.values() if isinstance(g, trimesh.Trimesh)))
+
+
 def _flatten_scene(scene: trimesh.Scene) -> trimesh.Trimesh | None:
     """Bake every node transform and concatenate the triangle meshes of a scene.
 

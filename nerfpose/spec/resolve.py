@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from ..assets import ObjectAsset, load_mesh, make_procedural
+from ..assets import ObjectAsset, count_nonfinite_vertices, load_mesh, make_procedural
 from .manifest import Manifest, ManifestError, ObjectSpec
 from .seeding import rng_for
 from .shaders import load_presets
@@ -55,6 +55,10 @@ def resolve_objects(manifest: Manifest, manifest_file: Path | str) -> ResolvedOb
         if spheres.unit == "m" and spheres.radii[0] <= diameter / 2:
             raise ManifestError("capture.spheres.radii[0]", f"expected > {diameter / 2:.4f} m (half the diameter of object {obj.id}), "
                                 f"got {spheres.radii[0]}", manifest_file)
+        bad = count_nonfinite_vertices(manifest.resolve(obj.mesh.file)) if obj.mesh and obj.mesh.file else 0
+        if bad:
+            warnings.append(f"{where} (id {obj.id}, {object_name(obj)}): {asset.source}: {bad} vertices with a NaN or "
+                            "infinite coordinate were dropped with the faces that use them")
         lo, hi = PLAUSIBLE_DIAMETER_M
         if not lo <= diameter <= hi:
             hint = f"is mesh.unit {obj.mesh.unit!r} right?" if obj.mesh.file else "check mesh.params"
