@@ -59,10 +59,13 @@ def save_checkpoint(path: str | Path, model: NerfModel, optimizer_state: Any = N
     return path
 
 
+CHECKPOINT_NAME = "checkpoint.pt"  # a run folder's checkpoint, NeRF and pose runs alike
+
+
 def checkpoint_path(path: str | Path) -> Path:
-    """A run folder (``OUT/nerf/obj_<id>``) or a checkpoint file → the checkpoint file."""
+    """A run folder (``OUT/nerf/obj_<id>``, a pose run) or a checkpoint file → the checkpoint file."""
     path = Path(path)
-    return path / "checkpoint.pt" if path.is_dir() else path
+    return path / CHECKPOINT_NAME if path.is_dir() else path
 
 
 def load_checkpoint(path: str | Path) -> dict:

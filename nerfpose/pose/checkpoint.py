@@ -18,12 +18,13 @@ from typing import Any
 
 import torch
 
+from ..nerf.checkpoint import CHECKPOINT_NAME  # noqa: F401 (re-exported: one name for every run folder)
+from ..nerf.checkpoint import checkpoint_path as checkpoint_file  # a run folder or a file → the file
 from ..nerf.checkpoint import resolve_device as _resolve_device
 from .errors import PoseInputError
 
 FORMAT = "nerfpose.pose"
 VERSION = 1
-CHECKPOINT_NAME = "checkpoint.pt"
 CONFIG_NAME = "config.json"
 HEADS = ("coarse", "refiner")
 
@@ -34,12 +35,6 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
         return _resolve_device(device)
     except ValueError as exc:
         raise PoseInputError(f"--{exc}") from None
-
-
-def checkpoint_file(path: str | Path) -> Path:
-    """A run folder or a checkpoint file → the checkpoint file."""
-    path = Path(path)
-    return path / CHECKPOINT_NAME if path.is_dir() else path
 
 
 @dataclass
