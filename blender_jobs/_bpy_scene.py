@@ -21,6 +21,22 @@ class DeviceError(RuntimeError):
     """The requested render device is not available."""
 
 
+def set_exact(owner, name: str, value, what: str) -> None:
+    """``owner.name = value``, refusing Blender's silent clamp to the property's hard range.
+
+    A clamped sample count or lens would render something other than what the job spec and
+    the index record (nerfpose/spec/blender_limits.py refuses such manifests first).
+    Floats compare at float32 precision, how Blender stores them.
+    """
+    setattr(owner, name, value)
+    got = getattr(owner, name)
+    same = math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-12) if isinstance(value, float) else got == value
+    if not same:
+        prop = owner.bl_rna.properties[name]
+        raise ValueError(f"{what}: {value!r} is outside Blender's range for {type(owner).__name__}.{name} "
+                         f"({prop.hard_min:g}..{prop.hard_max:g}); Blender would render {got!r}")
+
+
 def reset_scene() -> bpy.types.Scene:
     """Start from an empty factory scene (no default cube, light or camera)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -71,42 +87,42 @@ def select_device(scene: bpy.types.Scene, device: str, gpu_index: int | None = N
 def configure_cycles(scene: bpy.types.Scene, render: dict, width: int, height: int, seed: int) -> None:
     """Apply a render-settings dict (see nerfpose.spec.manifest.RenderSpec) to the scene."""
     c = scene.cycles
-    c.samples = int(render["samples"])
+    set_exact(c, "samples", int(render["samples"]), "render.samples")
     c.use_adaptive_sampling = render["adaptive_threshold"] > 0
     if render["adaptive_threshold"] > 0:
-        c.adaptive_threshold = render["adaptive_threshold"]
-        c.adaptive_min_samples = int(render["adaptive_min_samples"])
+        set_exact(c, "adaptive_threshold", float(render["adaptive_threshold"]), "render.adaptive_threshold")
+        set_exact(c, "adaptive_min_samples", int(render["adaptive_min_samples"]), "render.adaptive_min_samples")
     c.use_denoising = bool(render["denoise"])
     if render["denoise"]:
         c.denoiser = render["denoiser"].upper()
         c.denoising_input_passes = render["denoise_passes"].upper()
         c.denoising_prefilter = render["denoise_prefilter"].upper()
     lp = render["light_paths"]
-    c.max_bounces = lp["max"]
-    c.diffuse_bounces = lp["diffuse"]
-    c.glossy_bounces = lp["glossy"]
-    c.transmission_bounces = lp["transmission"]
-    c.transparent_max_bounces = lp["transparent"]
-    c.volume_bounces = lp["volume"]
+    for prop, key in (("max_bounces", "max"), ("diffuse_bounces", "diffuse"), ("glossy_bounces", "glossy"),
+                      ("transmission_bounces", "transmission"), ("transparent_max_bounces", "transparent"),
+                      ("volume_bounces", "volume")):
+        set_exact(c, prop, int(lp[key]), f"render.light_paths.{key}")
     c.caustics_reflective = lp["caustics"]
     c.caustics_refractive = lp["caustics"]
-    c.filter_width = render["filter_width"]
-    c.sample_clamp_direct = render["clamp_direct"]
-    c.sample_clamp_indirect = render["clamp_indirect"]
+    set_exact(c, "filter_width", float(render["filter_width"]), "render.filter_width")
+    set_exact(c, "sample_clamp_direct", float(render["clamp_direct"]), "render.clamp_direct")
+    set_exact(c, "sample_clamp_indirect", float(render["clamp_indirect"]), "render.clamp_indirect")
     # Path guiding (CPU only; Cycles ignores it on GPUs) learns where light comes from: it
     # pays off on glass, whose caustic paths plain path tracing finds by chance.
     c.use_guiding = bool(render.get("path_guiding", False))
     c.use_deterministic_guiding = True
     c.use_light_tree = bool(render.get("light_tree", True))
     c.use_auto_tile = True
-    c.tile_size = int(render["tile_size"])
+    set_exact(c, "tile_size", int(render["tile_size"]), "render.tile_size")
     c.seed = int(seed)
     c.use_animated_seed = False
     r = scene.render
     r.threads_mode = "FIXED" if render["threads"] else "AUTO"
     if render["threads"]:
-        r.threads = int(render["threads"])
-    r.resolution_x, r.resolution_y, r.resolution_percentage = int(width), int(height), 100
+        set_exact(r, "threads", int(render["threads"]), "render.threads")
+    set_exact(r, "resolution_x", int(width), "resolution[0]")
+    set_exact(r, "resolution_y", int(height), "resolution[1]")
+    r.resolution_percentage = 100
     r.film_transparent = False
     r.use_persistent_data = bool(render["persistent_data"])  # keyframed views: sync once, not per frame
     # No date/time/render-time metadata in the files: same spec, same bytes.
@@ -223,7 +239,8 @@ def keyframed_camera(scene: bpy.types.Scene, K: np.ndarray, width: int, height: 
     data = bpy.data.cameras.new("camera")
     data.sensor_fit = "HORIZONTAL"
     data.sensor_width = 36.0
-    data.lens = float(K[0, 0]) * data.sensor_width / width  # fx [px] = lens / sensor_width * width
+    # fx [px] = lens / sensor_width * width
+    set_exact(data, "lens", float(K[0, 0]) * data.sensor_width / width, "fov_deg (camera lens)")
     data.clip_start, data.clip_end = clip
     cam = bpy.data.objects.new("camera", data)
     scene.collection.objects.link(cam)

@@ -52,7 +52,7 @@ BAD = [
     ("bad_procedural_param", lambda d: _set(d, "objects.0.mesh", {"procedural": "beaker", "params": {"radius": -0.01}}), "objects[0].mesh: "),
     ("missing_texture_folder", lambda d: _set(d, "capture.room.textures", "no/such/folder"), "capture.room.textures: expected 'procedural' or an existing folder"),
     ("bad_unit", lambda d: _set(d, "objects.0.mesh", {"file": "m.obj", "unit": "furlong"}), "objects[0].mesh.unit: expected one of"),
-    ("fov_out_of_range", lambda d: _set(d, "capture.fov_deg", 200), "capture.fov_deg: expected a number < 180"),
+    ("fov_out_of_range", lambda d: _set(d, "capture.fov_deg", 200), "capture.fov_deg: expected a number <= 170"),
     ("name_is_a_path", lambda d: _set(d, "name", "../../elsewhere"), "name: expected letters, digits, '.', '-' or '_'"),
     ("seed_not_int", lambda d: _set(d, "seed", 1.5), "seed: expected an integer"),
     ("no_objects", lambda d: _set(d, "objects", []), "objects: expected at least 1 entries"),

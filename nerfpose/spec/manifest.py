@@ -19,6 +19,7 @@ from typing import Literal, Union
 
 import yaml
 
+from . import blender_limits as bl
 from .schema import SchemaError, load_dataclass
 from .scenes import ScenesSpec, validate_scenes
 from .yaml_strict import DuplicateKeyError, load_yaml
@@ -169,7 +170,7 @@ class LightsSpec:
 @dataclass(frozen=True)
 class CaptureSpec:
     resolution: tuple[int, int] = (128, 128)  # width, height in pixels
-    fov_deg: float = field(default=40.0, metadata={"gt": 0, "lt": 180})
+    fov_deg: float = field(default=40.0, metadata={"gt": 0, "le": bl.MAX_FOV_DEG})
     spheres: SpheresSpec = field(default_factory=SpheresSpec)
     splits: SplitsSpec = field(default_factory=SplitsSpec)
     room: RoomSpec = field(default_factory=RoomSpec)
@@ -177,8 +178,8 @@ class CaptureSpec:
 
     def check(self, path: str) -> None:
         for i, v in enumerate(self.resolution):
-            if not 1 <= v <= 16384:
-                raise SchemaError(f"{path}.resolution[{i}]", f"expected 1..16384 pixels, got {v}")
+            if not bl.MIN_RESOLUTION_PX <= v <= 16384:
+                raise SchemaError(f"{path}.resolution[{i}]", f"expected {bl.MIN_RESOLUTION_PX}..16384 pixels, got {v}")
         n = self.spheres.views_per_sphere() * len(self.spheres.radii)
         if round(self.splits.val * n) + round(self.splits.test * n) >= n:
             raise SchemaError(f"{path}.splits", f"val + test leave no training view out of {n}")
@@ -191,12 +192,12 @@ class LightPathsSpec:
     A value left out comes from the render preset.
     """
 
-    max: int | None = field(default=None, metadata={"ge": 0})
-    diffuse: int | None = field(default=None, metadata={"ge": 0})
-    glossy: int | None = field(default=None, metadata={"ge": 0})
-    transmission: int | None = field(default=None, metadata={"ge": 0})
-    transparent: int | None = field(default=None, metadata={"ge": 0})
-    volume: int | None = field(default=None, metadata={"ge": 0})
+    max: int | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_BOUNCES})
+    diffuse: int | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_BOUNCES})
+    glossy: int | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_BOUNCES})
+    transmission: int | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_BOUNCES})
+    transparent: int | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_BOUNCES})
+    volume: int | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_BOUNCES})
     caustics: bool | None = None
 
 
@@ -210,18 +211,19 @@ class RenderSpec:
 
     preset: Literal["draft", "default", "final"] = "default"
     device: Literal["auto", "cpu", "cuda", "optix", "hip"] = "cpu"
-    threads: int = field(default=0, metadata={"ge": 0})  # 0 = Blender's automatic choice
-    samples: int | None = field(default=None, metadata={"ge": 1})
-    adaptive_threshold: float | None = field(default=None, metadata={"ge": 0})  # 0 disables adaptive sampling
-    adaptive_min_samples: int | None = field(default=None, metadata={"ge": 0})
+    threads: int = field(default=0, metadata={"ge": 0, "le": bl.MAX_RENDER_THREADS})  # 0 = Blender's automatic choice
+    samples: int | None = field(default=None, metadata={"ge": 1, "le": bl.MAX_SAMPLES})
+    # 0 disables adaptive sampling
+    adaptive_threshold: float | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_ADAPTIVE_THRESHOLD})
+    adaptive_min_samples: int | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_ADAPTIVE_MIN_SAMPLES})
     denoise: bool | None = None
     denoiser: Literal["openimagedenoise", "optix"] | None = None
     denoise_passes: Literal["rgb", "rgb_albedo", "rgb_albedo_normal"] | None = None
     denoise_prefilter: Literal["none", "fast", "accurate"] | None = None
-    filter_width: float | None = field(default=None, metadata={"gt": 0})
-    clamp_direct: float | None = field(default=None, metadata={"ge": 0})  # 0 = no clamping
-    clamp_indirect: float | None = field(default=None, metadata={"ge": 0})
-    tile_size: int | None = field(default=None, metadata={"ge": 8})
+    filter_width: float | None = field(default=None, metadata={"ge": bl.MIN_FILTER_WIDTH_PX, "le": bl.MAX_FILTER_WIDTH_PX})
+    clamp_direct: float | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_CLAMP})  # 0 = no clamping
+    clamp_indirect: float | None = field(default=None, metadata={"ge": 0, "le": bl.MAX_CLAMP})
+    tile_size: int | None = field(default=None, metadata={"ge": bl.MIN_TILE_SIZE_PX, "le": bl.MAX_TILE_SIZE_PX})
     persistent_data: bool | None = None
     path_guiding: bool | None = None  # Cycles path guiding (CPU only)
     light_tree: bool | None = None

@@ -13,6 +13,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Callable, Literal
 
+from . import blender_limits as bl
 from .schema import SchemaError
 
 
@@ -82,7 +83,7 @@ class ExposureSpec:
     target_mean: float = field(default=115.0, metadata={"gt": 0, "lt": 255})
     min_mean: float = field(default=80.0, metadata={"ge": 0, "lt": 255})
     max_saturated: float = field(default=0.015, metadata={"ge": 0, "le": 1})
-    samples: int = field(default=2, metadata={"ge": 1})
+    samples: int = field(default=2, metadata={"ge": 1, "le": bl.MAX_SAMPLES})
     resolution_percent: int = field(default=50, metadata={"ge": 5, "le": 100})
     stops_range: tuple[float, float] = (-10.0, 6.0)
     fixed_stops: float = 0.0
@@ -208,8 +209,8 @@ class ScenesSpec:
     objects_per_scene: tuple[int, int] = field(default=(2, 4), metadata={"ge": 1})
     views_per_scene: int = field(default=4, metadata={"ge": 1, "le": 10_000})
     resolution: tuple[int, int] = (128, 128)  # width, height in pixels
-    fov_deg: float = field(default=50.0, metadata={"gt": 0, "lt": 180})
-    samples: int | None = field(default=None, metadata={"ge": 1})
+    fov_deg: float = field(default=50.0, metadata={"gt": 0, "le": bl.MAX_FOV_DEG})
+    samples: int | None = field(default=None, metadata={"ge": 1, "le": bl.MAX_SAMPLES})
     # Colour images: jpg (quality 95, as BOP's PBR sets) or png; unset = by split name,
     # jpg in *_pbr splits and png in test/val splits (formats.bop.rgb_format_for_split).
     rgb_format: Literal["jpg", "png"] | None = None
@@ -230,8 +231,8 @@ class ScenesSpec:
                               f"got {list(self.camera.box_px)}")
         _check_range(f"{path}.objects_per_scene", self.objects_per_scene)
         for i, v in enumerate(self.resolution):
-            if not 1 <= v <= 8192:
-                raise SchemaError(f"{path}.resolution[{i}]", f"expected 1..8192 pixels, got {v}")
+            if not bl.MIN_RESOLUTION_PX <= v <= 8192:
+                raise SchemaError(f"{path}.resolution[{i}]", f"expected {bl.MIN_RESOLUTION_PX}..8192 pixels, got {v}")
         if self.physics.min_objects > self.objects_per_scene[0]:  # the smallest scene could never be kept
             raise SchemaError(f"{path}.physics.min_objects",
                               f"expected at most objects_per_scene min ({self.objects_per_scene[0]}), got {self.physics.min_objects}")
