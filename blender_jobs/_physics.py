@@ -104,12 +104,13 @@ def simulate(bodies: list[Body], physics: dict, T_world_floor: np.ndarray, floor
     scene.render.fps, scene.render.fps_base = fps, 1.0
     bpy.ops.rigidbody.world_add()
     world = scene.rigidbody_world
-    world.substeps_per_frame = int(physics["substeps"])
-    world.solver_iterations = int(physics["solver_iterations"])
+    bs.set_exact(world, "substeps_per_frame", int(physics["substeps"]), "physics.substeps")
+    bs.set_exact(world, "solver_iterations", int(physics["solver_iterations"]), "physics.solver_iterations")
     max_frames = int(round(physics["max_time_s"] * fps))
     window = max(1, int(round(physics["settle_window_s"] * fps)))
-    world.point_cache.frame_start, world.point_cache.frame_end = 0, max_frames + 1
-    scene.frame_start, scene.frame_end = 0, max_frames + 1
+    world.point_cache.frame_start = scene.frame_start = 0
+    bs.set_exact(world.point_cache, "frame_end", max_frames + 1, "physics.max_time_s")
+    bs.set_exact(scene, "frame_end", max_frames + 1, "physics.max_time_s")
     _floor_box(floor_size, T_world_floor, physics)
     objs = []
     for b in bodies:
@@ -118,7 +119,7 @@ def simulate(bodies: list[Body], physics: dict, T_world_floor: np.ndarray, floor
         obj.matrix_world = mathutils.Matrix(np.asarray(b.T_start).tolist())
         rb = _add_rigid_body(obj, "ACTIVE")
         rb.collision_shape = "CONVEX_HULL"
-        rb.mass = float(b.mass_kg)
+        bs.set_exact(rb, "mass", float(b.mass_kg), f"{b.name} mass_kg")
         rb.friction = physics["friction"]
         rb.restitution = physics["restitution"]
         rb.linear_damping = physics["linear_damping"]

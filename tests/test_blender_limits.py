@@ -32,6 +32,15 @@ out = {name: rng(c, name) for name in ("samples", "adaptive_min_samples", "adapt
                                        "transparent_max_bounces", "volume_bounces")}
 out.update({name: rng(r, name) for name in ("resolution_x", "resolution_y", "threads")})
 out["lens"] = rng(cam, "lens")
+out["fps"] = rng(r, "fps")
+out["frame_end"] = rng(s, "frame_end")
+bpy.ops.mesh.primitive_cube_add()
+bpy.ops.rigidbody.world_add()
+bpy.ops.rigidbody.object_add()
+out["mass"] = rng(bpy.context.object.rigid_body, "mass")
+world = s.rigidbody_world
+out.update({name: rng(world, name) for name in ("substeps_per_frame", "solver_iterations")})
+out["cache_frame_end"] = rng(world.point_cache, "frame_end")
 errors = {}
 for owner, name, value in ((cam, "lens", 0.5), (c, "samples", 10**9), (r, "resolution_x", 3)):
     try:
@@ -64,6 +73,11 @@ def test_bounds_are_blenders_hard_ranges(blender):
         assert blender[name][1] == bl.MAX_BOUNCES, name
     assert blender["resolution_x"][0] == blender["resolution_y"][0] == bl.MIN_RESOLUTION_PX
     assert blender["threads"][1] == bl.MAX_RENDER_THREADS
+    assert blender["fps"][1] == bl.MAX_FPS
+    assert blender["frame_end"][1] == blender["cache_frame_end"][1] == bl.MAX_FRAME
+    assert blender["mass"][0] == pytest.approx(bl.MIN_MASS_KG)
+    assert blender["substeps_per_frame"][1] == bl.MAX_SUBSTEPS
+    assert blender["solver_iterations"][1] == bl.MAX_SOLVER_ITERATIONS
     # the jobs' 36 mm sensor: the widest fov a lens at Blender's minimum gives
     widest = 2 * math.degrees(math.atan(18.0 / blender["lens"][0]))
     assert bl.MAX_FOV_DEG < widest
@@ -86,6 +100,9 @@ def test_set_exact_refuses_a_clamp(blender):
     (lambda d: d["render"].update(tile_size=10**5), "render.tile_size: expected a number <= 8192"),
     (lambda d: d["scenes"][0].update(fov_deg=175), "scenes[0].fov_deg: expected a number <= 170"),
     (lambda d: d["scenes"][0].update(resolution=[2, 48]), "scenes[0].resolution[0]: expected 4..8192 pixels, got 2"),
+    (lambda d: d["scenes"][0].update(physics={"substeps": 40000}), "scenes[0].physics.substeps: expected a number <= 32767"),
+    (lambda d: d["scenes"][0].update(physics={"max_time_s": 1e5}),
+     "scenes[0].physics.max_time_s: expected at most 1,048,573 frames at 24 fps (43,691 s), got 100000.0"),
 ])
 def test_manifest_refuses_what_blender_would_clamp(tmp_path, edit, message):
     data = smoke_data()
@@ -93,3 +110,13 @@ def test_manifest_refuses_what_blender_would_clamp(tmp_path, edit, message):
     with pytest.raises(ManifestError, match=None) as info:
         load_manifest(write_manifest(tmp_path / "m.yaml", data))
     assert message in str(info.value)
+
+
+def test_a_body_under_a_gram_records_the_mass_blender_simulates():
+    from nerfpose.assets.procedural import make_procedural
+    from nerfpose.farm.plan_scenes import _mass_kg
+
+    nut = make_procedural("hex_nut")
+    grams = _mass_kg(nut, 2500.0) * 1000
+    assert grams > 1  # the default nut: its own mass
+    assert _mass_kg(nut, 2500.0 / grams / 4) == bl.MIN_MASS_KG  # a quarter gram of it simulates as 1 g

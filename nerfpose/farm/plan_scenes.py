@@ -24,6 +24,7 @@ from .. import __version__
 from ..assets import ObjectAsset
 from ..formats.bop import DEPTH_SCALE
 from ..geometry import intrinsics_from_fov, look_at, make_pose
+from ..spec.blender_limits import MIN_MASS_KG
 from ..spec.manifest import Manifest, ObjectSpec, texture_images
 from ..spec.scenes import ScenesSpec, scene_sections
 from .jobs import PROCEDURAL_TEXTURES, Job, model_relpath, spec_hash
@@ -125,10 +126,14 @@ def _scene_lights(section: ScenesSpec, rng: np.random.Generator) -> list[dict]:
 
 
 def _mass_kg(asset: ObjectAsset, density: float) -> float:
-    """Mass from the mesh's volume (the convex hull's when the mesh is not closed)."""
+    """Mass from the mesh's volume (the convex hull's when the mesh is not closed), in kg.
+
+    At least Blender's rigid-body minimum (1 g, spec/blender_limits.py): a lighter body
+    simulates as 1 g, and the scene records the mass that was simulated.
+    """
     mesh = asset.mesh
     volume = float(mesh.volume) if mesh.is_watertight and mesh.volume > 0 else float(mesh.convex_hull.volume)
-    return round(max(volume, 1e-9) * density, 9)
+    return max(round(volume * density, 9), MIN_MASS_KG)
 
 
 def scene_spec(manifest: Manifest, section: ScenesSpec, scene_id: int, assets: dict[int, ObjectAsset],

@@ -19,6 +19,11 @@ MAX_CLAMP = 1e8  # sample_clamp_direct / sample_clamp_indirect
 MIN_TILE_SIZE_PX, MAX_TILE_SIZE_PX = 8, 8192
 MAX_BOUNCES = 1024  # every *_bounces setting
 MAX_RENDER_THREADS = 1024  # RenderSettings.threads
+MIN_MASS_KG = 0.001  # RigidBodyObject.mass: a lighter body simulates as 1 g
+MAX_SUBSTEPS = 32767  # RigidBodyWorld.substeps_per_frame
+MAX_SOLVER_ITERATIONS = 1000  # RigidBodyWorld.solver_iterations
+MAX_FPS = 32767  # RenderSettings.fps
+MAX_FRAME = 1048574  # Scene.frame_end and PointCache.frame_end
 # The jobs set Camera.lens (>= 1 mm) on a 36 mm sensor: fov = 2 atan(18 mm / lens) < 173.6°.
 # A pinhole image that wide is all stretch; 170° keeps a margin for float32 lens storage.
 MAX_FOV_DEG = 170.0

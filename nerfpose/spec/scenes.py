@@ -157,11 +157,11 @@ class PhysicsSpec:
     angular_damping: float = field(default=0.9, metadata={"ge": 0, "le": 1})
     density_kg_m3: float = field(default=2500.0, metadata={"gt": 0})
     collision_margin_m: float = field(default=0.0005, metadata={"ge": 0, "le": 0.01})
-    fps: int = field(default=24, metadata={"ge": 1})
+    fps: int = field(default=24, metadata={"ge": 1, "le": bl.MAX_FPS})
     # 40 Bullet steps per frame (960 Hz at 24 fps): at Blender's 10, thin rods and test tubes
     # lying on the floor gain energy from the solver and roll off (measured, 3 in 47 objects).
-    substeps: int = field(default=40, metadata={"ge": 1})
-    solver_iterations: int = field(default=20, metadata={"ge": 1})
+    substeps: int = field(default=40, metadata={"ge": 1, "le": bl.MAX_SUBSTEPS})
+    solver_iterations: int = field(default=20, metadata={"ge": 1, "le": bl.MAX_SOLVER_ITERATIONS})
     sleep: bool = True  # Bullet deactivation of bodies slower than both thresholds for 2 s
     sleep_linear_m_s: float = field(default=0.1, metadata={"ge": 0})
     sleep_angular_rad_s: float = field(default=2.0, metadata={"ge": 0})
@@ -177,6 +177,9 @@ class PhysicsSpec:
             raise SchemaError(f"{path}.settle_window_s", f"expected less than max_time_s ({self.max_time_s}), got {self.settle_window_s}")
         if round(self.settle_window_s * self.fps) < 1:
             raise SchemaError(f"{path}.settle_window_s", f"expected at least one frame at {self.fps} fps, got {self.settle_window_s}")
+        if round(self.max_time_s * self.fps) + 1 > bl.MAX_FRAME:  # Blender would cut the simulation short
+            raise SchemaError(f"{path}.max_time_s", f"expected at most {bl.MAX_FRAME - 1:,} frames at {self.fps} fps "
+                              f"({(bl.MAX_FRAME - 1) / self.fps:,.0f} s), got {self.max_time_s}")
 
 
 @dataclass(frozen=True)
