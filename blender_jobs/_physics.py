@@ -101,7 +101,8 @@ def simulate(bodies: list[Body], physics: dict, T_world_floor: np.ndarray, floor
     """Drop ``bodies`` from their start poses in a fresh scene; see the module docstring."""
     scene = bs.reset_scene()
     fps = int(physics["fps"])
-    scene.render.fps, scene.render.fps_base = fps, 1.0
+    bs.set_exact(scene.render, "fps", fps, "physics.fps")
+    scene.render.fps_base = 1.0
     bpy.ops.rigidbody.world_add()
     world = scene.rigidbody_world
     bs.set_exact(world, "substeps_per_frame", int(physics["substeps"]), "physics.substeps")

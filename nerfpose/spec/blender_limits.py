@@ -8,8 +8,6 @@ them at validation. Read off bpy 5.0.1's RNA (``bl_rna.properties[name].hard_min
 
 from __future__ import annotations
 
-import math
-
 MIN_RESOLUTION_PX = 4  # RenderSettings.resolution_x / resolution_y
 MAX_SAMPLES = 1 << 24  # CyclesRenderSettings.samples
 MAX_ADAPTIVE_MIN_SAMPLES = 4096
@@ -25,6 +23,5 @@ MAX_SOLVER_ITERATIONS = 1000  # RigidBodyWorld.solver_iterations
 MAX_FPS = 32767  # RenderSettings.fps
 MAX_FRAME = 1048574  # Scene.frame_end and PointCache.frame_end
 # The jobs set Camera.lens (>= 1 mm) on a 36 mm sensor: fov = 2 atan(18 mm / lens) < 173.6°.
-# A pinhole image that wide is all stretch; 170° keeps a margin for float32 lens storage.
+# A pinhole image that wide is all stretch; 170° keeps a margin (tests/test_blender_limits.py checks it).
 MAX_FOV_DEG = 170.0
-assert MAX_FOV_DEG < 2 * math.degrees(math.atan(18.0 / 1.0))
