@@ -53,6 +53,7 @@ from nerfpose.spec.shaders import principled_inputs
 MARKER = "_complete.json"
 GT_CANVAS = 3  # the ground-truth canvas is 3x the image, as the BOP toolkit's calc_gt_info renders
 FLOOR_COLLECTION = "floor"
+CLIP_M = (1e-3, 50.0)  # camera clip range; Cycles' Z pass holds 1e10 where a ray meets no surface
 VISIBILITY_SAMPLES = 48  # vertices per object ray-tested when checking that a view sees something
 
 
@@ -284,6 +285,7 @@ def read_ground_truth(tmp: Path, n_views: int, n_objs: int, width: int, height: 
         ox, oy = width * (GT_CANVAS - 1) // 2, height * (GT_CANVAS - 1) // 2
         crop = (slice(oy, oy + height), slice(ox, ox + width))
         depth = ch["all.Depth.Z"][crop].astype(np.float64)
+        depth[~(depth <= CLIP_M[1])] = np.inf  # no surface (background): not a depth to fit a scale to
         index = np.rint(ch["all.Object Index.X"][crop]).astype(np.int64)
         sils = [np.rint(ch[f"obj_{k:03d}.Object Index.X"]).astype(np.int64) == k + 1 for k in range(n_objs)]
         out.append({"depth": depth, "index": index, "silhouettes": sils, "offset": (ox, oy)})
@@ -323,7 +325,7 @@ def make_scene(spec: dict, scene_spec: dict, models: dict, folder: Path, run_cfg
     # The poses Blender renders (float32 inside), read back so the files state exactly those.
     T_world_obj = [np.array(o.matrix_world, dtype=np.float64) for o in objs]
     K = np.array(cam["K"])
-    cam_obj = bs.keyframed_camera(scene, K, cam["width"], cam["height"], [cv_to_gl(T) for T in views], (1e-3, 50.0))
+    cam_obj = bs.keyframed_camera(scene, K, cam["width"], cam["height"], [cv_to_gl(T) for T in views], CLIP_M)
     t_setup = (time.perf_counter() - t0) - t_physics
     n = len(views)
     t_meter = time.perf_counter()

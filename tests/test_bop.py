@@ -59,6 +59,18 @@ def test_gt_info_counts_the_truncated_part():
     assert hidden["bbox_obj"] == [-1, -1, -1, -1] and hidden["visib_fract"] == 0.0  # nothing visible
 
 
+def test_depth_scale_for_the_deepest_surface():
+    assert bop.depth_scale_for(np.array([[0.5, np.inf], [0.0, np.nan]])) == 0.1   # fits: BOP's PBR scale
+    assert bop.depth_scale_for(np.full((2, 2), np.inf)) == 0.1                   # nothing to fit
+    assert bop.depth_scale_for(np.array([6.5535])) == 0.1 and bop.depth_scale_for(np.array([6.5536])) == 0.2
+    assert bop.depth_scale_for(np.array([7.0])) == 0.2 and bop.depth_scale_for(np.array([20.0])) == 0.5
+    assert bop.depth_scale_for(np.array([60.0])) == 1.0 and bop.depth_scale_for(np.array([1000.0])) == 20.0
+    for d in (7.0, 20.0, 60.0, 1000.0, 123456.0):   # the chosen scale holds the depth to half a step
+        s = bop.depth_scale_for(np.array([d]))
+        v = bop.depth_to_png_values(np.array([d]), s)
+        assert 0 < v[0] <= 65535 and abs(v[0] * s - d * 1000.0) <= s / 2 + 1e-9
+
+
 def test_depth_png_round_trip_in_mm(tmp_path):
     d = np.array([[0.5, 1.23456], [np.inf, 7.0]])  # metres; inf = no surface, 7 m > 6.5535 m
     values = bop.write_depth_png(tmp_path / "d.png", d)

@@ -5,7 +5,7 @@ Pure numpy + Pillow (no bpy). The layout is BOP's (DESIGN §4)::
     <root>/camera.json                       fx, fy, cx, cy, width, height, depth_scale
     <root>/models/obj_<id:06d>.ply, models_info.json      (written by assets.write_bop_models)
     <root>/<split>/<scene:06d>/rgb/<im:06d>.jpg|.png     JPEG in *_pbr splits, PNG otherwise (rgb_format_for_split)
-                              depth/<im:06d>.png          uint16, value x depth_scale = mm (planar z)
+                              depth/<im:06d>.png          uint16, value x the image's depth_scale = mm (planar z)
                               mask/<im:06d>_<gt:06d>.png  full silhouette (occluded parts included)
                               mask_visib/<im:06d>_<gt:06d>.png   front-most-surface partition
                               scene_gt.json, scene_camera.json, scene_gt_info.json
@@ -82,8 +82,10 @@ def rgb_format_for_split(split: str, requested: str | None = None) -> str:
 
 
 #: Depth PNG value x DEPTH_SCALE = millimetres, as in BOP's synthetic (PBR) sets: 0.1 mm steps
-#: up to 6.5535 m. Deeper surfaces are written as 0 (no depth), like missing sensor depth.
+#: up to 6.5535 m. An image with a surface deeper than that gets a coarser scale of its own
+#: (``depth_scale_for``), recorded in its ``scene_camera.json`` entry as BOP allows.
 DEPTH_SCALE = 0.1
+_UINT16_MAX = int(np.iinfo(np.uint16).max)
 M_TO_MM = 1000.0
 _R_DECIMALS = 12  # rotation entries (unitless); stable text, far below any pose error
 _T_DECIMALS = 6  # translations in mm: nanometres
@@ -158,12 +160,35 @@ def gt_info_entry(silhouette: np.ndarray, offset: tuple[int, int], mask_visib: n
     }
 
 
+def depth_scale_for(depth_m: np.ndarray, finest: float = DEPTH_SCALE) -> float:
+    """The depth scale (mm per PNG value) for one image: ``finest`` when its deepest surface fits
+    in uint16, else the first of finest x 2, 5, 10, 20, 50, ... that holds it.
+
+    Without this a camera beyond 6.5535 m (a large object framed by ``box_px``, a far
+    ``radius_m``) would write depth images of zeros without a word. ``depth_m`` in metres;
+    0, inf and nan are "no surface" and do not count.
+    """
+    d = np.asarray(depth_m, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        d = d[np.isfinite(d) & (d > 0)]
+    if d.size == 0:
+        return float(finest)
+    deepest_mm = float(d.max()) * M_TO_MM
+    decade = float(finest)
+    while True:
+        for step in (1.0, 2.0, 5.0):
+            scale = decade * step
+            if np.rint(deepest_mm / scale) <= _UINT16_MAX:
+                return float(f"{scale:.12g}")  # 0.1 x 2 = 0.2, not 0.20000000000000001 in the JSON
+        decade *= 10.0
+
+
 def depth_to_png_values(depth_m: np.ndarray, depth_scale: float = DEPTH_SCALE) -> np.ndarray:
     """uint16 depth values (value x depth_scale = mm); no surface (0, inf, nan) or too deep -> 0."""
     d = np.asarray(depth_m, dtype=np.float64)
     with np.errstate(invalid="ignore", over="ignore"):
         v = np.rint(d * M_TO_MM / depth_scale)
-        ok = np.isfinite(v) & (v > 0) & (v <= np.iinfo(np.uint16).max)
+        ok = np.isfinite(v) & (v > 0) & (v <= _UINT16_MAX)
     return np.where(ok, v, 0).astype(np.uint16)
 
 
@@ -228,7 +253,9 @@ def write_scene(folder: str | Path, K: np.ndarray, obj_ids: list[int], views: li
 
     ``rgb/`` is the renderer's (written before). Image ids are the view indices; ground-truth
     index k is instance k of ``obj_ids`` in every image (BOP lists every instance in every
-    image, visible or not). Returns the three JSON documents as written.
+    image, visible or not). ``depth_scale`` is the finest scale; an image whose deepest surface
+    does not fit gets a coarser one (``depth_scale_for``) in its ``scene_camera.json`` entry.
+    Returns the three JSON documents as written.
     """
     folder = Path(folder)
     for sub in ("depth", "mask", "mask_visib"):
@@ -239,9 +266,10 @@ def write_scene(folder: str | Path, K: np.ndarray, obj_ids: list[int], views: li
             raise ValueError(f"view {im_id}: expected {len(obj_ids)} object poses and silhouettes")
         h, w = view.visib_index.shape
         ox, oy = view.offset
-        depth_png = write_depth_png(folder / "depth" / f"{im_id:06d}.png", view.depth_m, depth_scale)
+        im_scale = depth_scale_for(view.depth_m, depth_scale)
+        depth_png = write_depth_png(folder / "depth" / f"{im_id:06d}.png", view.depth_m, im_scale)
         T_cam_world = invert_pose(view.T_world_cam)
-        scene_camera[str(im_id)] = scene_camera_entry(K, view.T_world_cam, depth_scale)
+        scene_camera[str(im_id)] = scene_camera_entry(K, view.T_world_cam, im_scale)
         scene_gt[str(im_id)] = [scene_gt_entry(oid, T_cam_world @ T) for oid, T in zip(obj_ids, view.T_world_obj)]
         infos = []
         for k, sil in enumerate(view.silhouettes):

@@ -273,8 +273,9 @@ def dataset_info_markdown(name: str, versions: dict[str, str | None], objects: l
                   + f"; BOP19 targets are the instances with visib_fract >= {MIN_VISIB_FRACT}."]
     lines += ["", "## Units and conventions", "",
               "- Lengths in millimetres in every BOP file: models, `cam_t_m2c`, `cam_t_w2c`, `models_info.json`.",
-              f"- Depth images: uint16 PNG, value x `depth_scale` ({depth_scale}) = millimetres, planar z "
-              "(distance along the optical axis); 0 = no surface.",
+              f"- Depth images: uint16 PNG, value x the image's `depth_scale` in `scene_camera.json` = millimetres, "
+              f"planar z (distance along the optical axis); 0 = no surface. The scale is {depth_scale} unless a surface "
+              f"of the image lies beyond 65535 x {depth_scale} mm; that image has a coarser one (x 2, 5, 10, ...).",
               "- Poses: `cam_R_m2c` row-major, model -> camera; camera frame OpenCV (x right, y down, z forward); "
               "world frame Z up.",
               "- `cam_K`: pixel centres at integer coordinates (BOP's convention).",
