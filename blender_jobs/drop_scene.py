@@ -53,7 +53,7 @@ from nerfpose.spec.shaders import principled_inputs
 MARKER = "_complete.json"
 GT_CANVAS = 3  # the ground-truth canvas is 3x the image, as the BOP toolkit's calc_gt_info renders
 FLOOR_COLLECTION = "floor"
-CLIP_M = (1e-3, 50.0)  # camera clip range; Cycles' Z pass holds 1e10 where a ray meets no surface
+CLIP_NEAR_M, MIN_CLIP_FAR_M = 1e-3, 50.0  # Cycles' Z pass holds 1e10 where a ray meets no surface
 VISIBILITY_SAMPLES = 48  # vertices per object ray-tested when checking that a view sees something
 
 
@@ -277,7 +277,16 @@ def render_ground_truth(scene, objs, cam_obj, tmp: Path) -> list[float]:
     return bs.render_animation(scene)
 
 
-def read_ground_truth(tmp: Path, n_views: int, n_objs: int, width: int, height: int) -> list[dict]:
+def clip_far_m(views: list[np.ndarray], floor_size_m: float, T_world_obj: list[np.ndarray], radii_m: list[float]) -> float:
+    """A far clip beyond every surface of the scene from every camera: 50 m, or twice the
+    farthest camera-to-scene distance for scenes that large (a 20 m object framed by box_px
+    must not vanish behind the clip, nor a wide floor be cut off)."""
+    reach = max([floor_size_m / np.sqrt(2.0)] + [float(np.linalg.norm(T[:3, 3])) + r for T, r in zip(T_world_obj, radii_m)])
+    farthest = max(float(np.linalg.norm(T[:3, 3])) for T in views) + reach
+    return max(MIN_CLIP_FAR_M, 2.0 * farthest)
+
+
+def read_ground_truth(tmp: Path, n_views: int, n_objs: int, width: int, height: int, clip_far: float) -> list[dict]:
     """Per view: planar depth (m) and front-most index of the image, and full silhouettes on the canvas."""
     out = []
     for i in range(n_views):
@@ -285,7 +294,7 @@ def read_ground_truth(tmp: Path, n_views: int, n_objs: int, width: int, height: 
         ox, oy = width * (GT_CANVAS - 1) // 2, height * (GT_CANVAS - 1) // 2
         crop = (slice(oy, oy + height), slice(ox, ox + width))
         depth = ch["all.Depth.Z"][crop].astype(np.float64)
-        depth[~(depth <= CLIP_M[1])] = np.inf  # no surface (background): not a depth to fit a scale to
+        depth[~(depth <= clip_far)] = np.inf  # no surface (background): not a depth to fit a scale to
         index = np.rint(ch["all.Object Index.X"][crop]).astype(np.int64)
         sils = [np.rint(ch[f"obj_{k:03d}.Object Index.X"]).astype(np.int64) == k + 1 for k in range(n_objs)]
         out.append({"depth": depth, "index": index, "silhouettes": sils, "offset": (ox, oy)})
@@ -325,7 +334,9 @@ def make_scene(spec: dict, scene_spec: dict, models: dict, folder: Path, run_cfg
     # The poses Blender renders (float32 inside), read back so the files state exactly those.
     T_world_obj = [np.array(o.matrix_world, dtype=np.float64) for o in objs]
     K = np.array(cam["K"])
-    cam_obj = bs.keyframed_camera(scene, K, cam["width"], cam["height"], [cv_to_gl(T) for T in views], CLIP_M)
+    radii = [float(np.linalg.norm(models[scene_spec["objects"][i]["id"]][0], axis=1).max()) for i in result.kept]
+    clip_far = clip_far_m(views, spec["floor"]["size_m"], T_world_obj, radii)
+    cam_obj = bs.keyframed_camera(scene, K, cam["width"], cam["height"], [cv_to_gl(T) for T in views], (CLIP_NEAR_M, clip_far))
     t_setup = (time.perf_counter() - t0) - t_physics
     n = len(views)
     t_meter = time.perf_counter()
@@ -336,7 +347,7 @@ def make_scene(spec: dict, scene_spec: dict, models: dict, folder: Path, run_cfg
     t1 = time.perf_counter()
     tmp = folder.parent / f"_geometry_{folder.name}"
     render_ground_truth(scene, objs, cam_obj, tmp)
-    gts = read_ground_truth(tmp, n, len(objs), cam["width"], cam["height"])
+    gts = read_ground_truth(tmp, n, len(objs), cam["width"], cam["height"], clip_far)
     shutil.rmtree(tmp)
     t_gt = time.perf_counter() - t1
     t2 = time.perf_counter()

@@ -370,16 +370,18 @@ def test_depth_matches_geometry(scenes_out):
     assert checked > 500
 
 
-def test_far_camera_keeps_its_depth_with_a_coarser_scale(tmp_path):
+@pytest.mark.parametrize("radius_m,fov_deg,scale", [([8, 9], 2.0, 0.2), ([55, 60], 0.25, 1.0)])
+def test_far_camera_keeps_its_depth_with_a_coarser_scale(tmp_path, radius_m, fov_deg, scale):
     """A camera 8-9 m away is beyond BOP's 0.1 mm x uint16 (6.5535 m): the image gets a coarser
-    depth_scale of its own instead of a depth image of zeros, and its depth still matches geometry."""
+    depth_scale of its own instead of a depth image of zeros, and its depth still matches geometry.
+    At 55-60 m the object is also beyond the 50 m that was once a fixed far clip."""
     data = smoke_data(objects=[{"id": 1, "mesh": {"procedural": "beaker"}, "shader": "metal/copper"}])
     data["scenes"] = {"count": 1, "objects_per_scene": [1, 1], "views_per_scene": 2, "resolution": [32, 32],
-                      "fov_deg": 2, "floor": {"size_m": 40}, "camera": {"radius_m": [8, 9], "elevation_deg": [40, 60]}}
+                      "fov_deg": fov_deg, "floor": {"size_m": 40}, "camera": {"radius_m": radius_m, "elevation_deg": [40, 60]}}
     out = build_scenes(write_manifest(tmp_path / "far.yaml", data), tmp_path / "out")
     assert jload(out / "camera.json")["depth_scale"] == 0.1  # the dataset's finest scale is unchanged
     for sdir, im, cam, gts, infos, Kb in views_of(out):
-        assert cam["depth_scale"] == 0.2  # 8-9 m (plus the floor around) fits 0.2 mm x 65535 = 13.1 m
+        assert cam["depth_scale"] == scale  # 0.2 mm x 65535 = 13.1 m, 1 mm x 65535 = 65.5 m
         raw = np.asarray(Image.open(sdir / "depth" / f"{im:06d}.png"), dtype=np.float64)
         visib = png_mask(sdir / "mask_visib" / f"{im:06d}_000000.png")
         assert visib.sum() > 20 and (raw[visib] > 0).all() and infos[0]["px_count_valid"] == visib.sum()
@@ -387,7 +389,7 @@ def test_far_camera_keeps_its_depth_with_a_coarser_scale(tmp_path):
         _, depth_rc = bop_raycast(mesh, Kb, 32, 32, pixels=visib)
         err_mm = np.abs(raw[visib] * cam["depth_scale"] - depth_rc[visib] * 1000.0)
         assert (err_mm <= np.maximum(1.0, 0.005 * depth_rc[visib] * 1000.0)).all(), f"max error {err_mm.max():.3f} mm"
-        np.testing.assert_allclose(bop.read_depth(out, "train_pbr", 0, im), raw * 0.2 / 1000.0)  # our reader agrees
+        np.testing.assert_allclose(bop.read_depth(out, "train_pbr", 0, im), raw * scale / 1000.0)  # our reader agrees
 
 
 # ---------------------------------------------------------------------------------------
