@@ -142,7 +142,7 @@ def test_pose_hypotheses_with_an_identity_refiner_keep_the_coarse_pick(smoke_bui
         assert b[k].score == pytest.approx(a[k].score, abs=1e-5)
 
 
-@pytest.mark.parametrize("case", ["unknown_object", "unknown_image", "missing_checkpoint",
+@pytest.mark.parametrize("case", ["unknown_object", "unknown_image", "box_outside_image", "missing_checkpoint",
                                   "coarse_as_refiner", "missing_split", "pose_hypotheses_out_of_range",
                                   "pose_hypotheses_with_init_poses"])
 def test_bad_input_exits_2_naming_it_and_writes_nothing(smoke_build, checkpoints, tmp_path, capsys, case):
@@ -155,6 +155,9 @@ def test_bad_input_exits_2_naming_it_and_writes_nothing(smoke_build, checkpoints
     elif case == "unknown_image":
         extra += ["--detections", str(_detections(tmp_path / "d.json", smoke_build, image_id=777))]
         named = "777"
+    elif case == "box_outside_image":  # e.g. detections made on images of another size
+        extra += ["--detections", str(_detections(tmp_path / "d.json", smoke_build, bbox=[500.0, 10.0, 30.0, 20.0]))]
+        named = "outside the"
     elif case == "missing_checkpoint":
         ck["refiner"] = tmp_path / "no_such_run"
         named = "no_such_run"

@@ -7,7 +7,8 @@ and field):
 * ground truth (``--detections gt``): the ``bbox_visib`` of every annotated instance with
   ``visib_fract > 0``, as BOP's targets are chosen;
 * a detections JSON (BOP/COCO style): a list of ``{scene_id, image_id, category_id, bbox
-  [x, y, w, h], score}`` (``im_id`` / ``obj_id`` accepted as aliases);
+  [x, y, w, h], score}`` (``im_id`` / ``obj_id`` accepted as aliases); a box may reach past the
+  image's border but not lie wholly outside it;
 * initial poses (``--init-poses``): a BOP19 results CSV from any method; each row is refined.
 
 Boxes are xyxy in our continuous pixel coordinates (pixel i covers [i, i + 1), centre i + 0.5).
@@ -157,7 +158,7 @@ def read_detections(path: str | Path, images: dict[tuple[int, int], ImageRecord]
         raise PoseInputError(f"{path}: not a readable JSON file ({type(exc).__name__})") from None
     if not isinstance(items, list):
         raise PoseInputError(f"{path}: expected a JSON list of detections, got a {type(items).__name__}")
-    out = []
+    out, sizes = [], {}
     for n, d in enumerate(items):
         where = f"{path}: detection {n}"
         if not isinstance(d, dict):
@@ -176,8 +177,26 @@ def read_detections(path: str | Path, images: dict[tuple[int, int], ImageRecord]
         if not np.isfinite(score):
             raise PoseInputError(f"{where}: score must be finite, got {score}")
         _check_known(where, sid, iid, oid, images, object_ids, split)
-        out.append(Target(sid, iid, oid, score, box=coco_box_to_xyxy(bbox)))
+        box = coco_box_to_xyxy(bbox)
+        if (sid, iid) not in sizes:
+            sizes[(sid, iid)] = _image_size(images[(sid, iid)].rgb_path)
+        w, h = sizes[(sid, iid)]
+        if box[0] >= w or box[1] >= h or box[2] <= 0 or box[3] <= 0:
+            raise PoseInputError(f"{where}: bbox {bbox} lies outside the {w} x {h} image (scene_id {sid}, "
+                                 f"image_id {iid}); are the detections for images of another size?")
+        out.append(Target(sid, iid, oid, score, box=box))
     return out
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the image file's header (the pixels are not decoded)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return im.size
+    except OSError as exc:
+        raise PoseInputError(f"{path}: not a readable image ({type(exc).__name__})") from None
 
 
 def read_init_poses(path: str | Path, images: dict[tuple[int, int], ImageRecord],
