@@ -69,3 +69,20 @@ def test_a_turn_about_a_body_of_revolution_axis_needs_nothing():
         T0_tilted = pose_response.perturbed(T_gt, "rot_x", amount)
         need_x, _ = pose_response.needed_and_applied(T_gt, T0_tilted, T0_tilted, "rot_x", cylinder)
         assert need_x == pytest.approx(-amount, abs=1.0)  # a tilt of the axis still needs undoing
+
+
+def test_depth_only_refiner_keeps_a_loadable_run_per_milestone(smoke_build, tmp_path):
+    """benchmarks/pose_depth_only.py trains a real refiner with only the depth perturbed and keeps
+    a copy at each milestone that the pose stage loads as a refiner checkpoint."""
+    spec = importlib.util.spec_from_file_location("pose_depth_only", REPO / "benchmarks" / "pose_depth_only.py")
+    depth_only = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(depth_only)
+    from nerfpose.pose.checkpoint import load_pose_checkpoint
+
+    assert depth_only.main(["--dataset", str(smoke_build), "--crop", "32", "24", "--out", str(tmp_path / "run"),
+                            "--milestones", "2", "1"]) == 0
+    for step in (1, 2):
+        ck = load_pose_checkpoint(tmp_path / "run" / f"s{step}", device="cpu", head="refiner")
+        assert ck.step == step
+        cfg = ck.train_config
+        assert (cfg["rot_noise_deg"], cfg["xy_noise_m"], cfg["depth_noise"], cfg["refiner_iterations"]) == (0.0, 0.0, 0.05, 1)
