@@ -370,11 +370,13 @@ def test_depth_matches_geometry(scenes_out):
     assert checked > 500
 
 
-@pytest.mark.parametrize("radius_m,fov_deg,scale", [([8, 9], 2.0, 0.2), ([55, 60], 0.25, 1.0)])
+@pytest.mark.parametrize("radius_m,fov_deg,scale", [([8, 9], 2.0, 0.2), ([55, 60], 0.25, 1.0), ([1375, 1500], 0.01, 50.0)])
 def test_far_camera_keeps_its_depth_with_a_coarser_scale(tmp_path, radius_m, fov_deg, scale):
     """A camera 8-9 m away is beyond BOP's 0.1 mm x uint16 (6.5535 m): the image gets a coarser
     depth_scale of its own instead of a depth image of zeros, and its depth still matches geometry.
-    At 55-60 m the object is also beyond the 50 m that was once a fixed far clip."""
+    At 55-60 m the object is also beyond the 50 m that was once a fixed far clip. 0.01 degrees over
+    32 px is the narrowest field of view the manifest accepts (blender_limits.MIN_FOV_DEG_PER_PX):
+    float32 geometry still matches there, 1.4 km away."""
     data = smoke_data(objects=[{"id": 1, "mesh": {"procedural": "beaker"}, "shader": "metal/copper"}])
     data["scenes"] = {"count": 1, "objects_per_scene": [1, 1], "views_per_scene": 2, "resolution": [32, 32],
                       "fov_deg": fov_deg, "floor": {"size_m": 40}, "camera": {"radius_m": radius_m, "elevation_deg": [40, 60]}}

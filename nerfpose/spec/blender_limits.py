@@ -25,3 +25,18 @@ MAX_FRAME = 1048574  # Scene.frame_end and PointCache.frame_end
 # The jobs set Camera.lens (>= 1 mm) on a 36 mm sensor: fov = 2 atan(18 mm / lens) < 173.6°.
 # A pinhole image that wide is all stretch; 170° keeps a margin (tests/test_blender_limits.py checks it).
 MAX_FOV_DEG = 170.0
+# Not a property's range but Blender's float32 geometry: a camera d metres from the scene places
+# its rays to about d x 2^-24, while a pixel there spans about d x fov / width, so the rounding's
+# share of a pixel depends on the angle per pixel alone, not on the distance. Measured (a beaker
+# 1.4-15 km away at 32 px, against a float64 ray cast): 3.1e-4 deg per pixel keeps mask IoU 0.985
+# and depth within 0.002 %, 3.1e-5 gives IoU 0.955, 3.1e-7 no overlap at all.
+MIN_FOV_DEG_PER_PX = 3e-4
+
+
+def check_fov_per_pixel(fov_deg: float, width_px: int) -> str | None:
+    """Why a horizontal field of view ``fov_deg`` (degrees) over ``width_px`` pixels is too narrow
+    for Blender's float32 geometry, or None when it is not."""
+    if fov_deg / width_px >= MIN_FOV_DEG_PER_PX:
+        return None
+    return (f"expected at least {MIN_FOV_DEG_PER_PX * width_px:.3g} degrees over {width_px} px "
+            f"({MIN_FOV_DEG_PER_PX:g} per pixel: below it Blender's float32 geometry misplaces pixels), got {fov_deg:g}")

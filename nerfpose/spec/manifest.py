@@ -180,6 +180,8 @@ class CaptureSpec:
         for i, v in enumerate(self.resolution):
             if not bl.MIN_RESOLUTION_PX <= v <= 16384:
                 raise SchemaError(f"{path}.resolution[{i}]", f"expected {bl.MIN_RESOLUTION_PX}..16384 pixels, got {v}")
+        if (why := bl.check_fov_per_pixel(self.fov_deg, self.resolution[0])) is not None:
+            raise SchemaError(f"{path}.fov_deg", why)
         n = self.spheres.views_per_sphere() * len(self.spheres.radii)
         if round(self.splits.val * n) + round(self.splits.test * n) >= n:
             raise SchemaError(f"{path}.splits", f"val + test leave no training view out of {n}")

@@ -236,6 +236,8 @@ class ScenesSpec:
         for i, v in enumerate(self.resolution):
             if not bl.MIN_RESOLUTION_PX <= v <= 8192:
                 raise SchemaError(f"{path}.resolution[{i}]", f"expected {bl.MIN_RESOLUTION_PX}..8192 pixels, got {v}")
+        if (why := bl.check_fov_per_pixel(self.fov_deg, self.resolution[0])) is not None:
+            raise SchemaError(f"{path}.fov_deg", why)
         if self.physics.min_objects > self.objects_per_scene[0]:  # the smallest scene could never be kept
             raise SchemaError(f"{path}.physics.min_objects",
                               f"expected at most objects_per_scene min ({self.objects_per_scene[0]}), got {self.physics.min_objects}")
