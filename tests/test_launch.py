@@ -102,3 +102,22 @@ def test_one_family_per_process_the_others_start_fresh(tmp_path):
     assert res.stdout.split() == [str(launch.fork_server_usable()), "False", "0", "0", "False"]
     with pytest.raises(ValueError, match="unknown fork server family 'gpu'"):
         launch.use_family("gpu")
+
+
+def test_a_script_without_a_main_guard_gets_a_reason_that_says_so(tmp_path):
+    """A fork re-runs the launching script's top-level code (multiprocessing's start-up), which
+    fails before the job writes a byte: the failure record says what to change, not just "exit 1"."""
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import json, sys\n"
+        f"sys.path.insert(0, {str(REPO)!r})\n"
+        "from nerfpose.farm.jobs import Job\n"
+        "from nerfpose.farm.run import run_job\n"
+        "job = Job('probe/one', 'drop_scene', ('probe/one',), {}, 'x' * 64, 0)\n"
+        f"print(json.dumps(run_job({str(tmp_path / 'out')!r}, job, retries=0).reason))\n")
+    env = {k: v for k, v in os.environ.items() if k != launch.FRESH_ENV}
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    reason = json.loads(out.stdout.strip().splitlines()[-1])
+    assert reason.startswith("exit code 1; the job's process died before it started")
+    assert 'if __name__ == "__main__":' in reason and launch.FRESH_ENV in reason
+    assert "An attempt has been made to start a new process" in out.stderr  # multiprocessing's own word

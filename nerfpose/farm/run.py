@@ -90,6 +90,13 @@ def _tail(path: Path, n: int = 12) -> str:
     return "\n".join(useful[-n:])
 
 
+# A fork of the warm server that exits before its first byte of log died in multiprocessing's
+# start-up, whose usual cause is the launching program's top-level code run again (launch.py).
+DIED_BEFORE_START = ("the job's process died before it started: if a script of yours launched it, "
+                     "put its top-level code under `if __name__ == \"__main__\":` (the traceback is on "
+                     "the script's stderr), or set NERFPOSE_FRESH_INTERPRETER=1")
+
+
 def _describe_exit(rc: int | None, timeout_s: float | None) -> str:
     if rc is None:
         return f"timed out after {timeout_s:g} s"
@@ -141,6 +148,8 @@ def _attempt(out_root: Path, job: Job, threads: int, gpu_index: int | None, time
         why = _describe_exit(rc, timeout_s)
         if rc == 0:
             why = "exit code 0 but an output folder has no matching completion marker"
+        elif proc.warm and rc is not None and rc > 0 and log.stat().st_size == 0:
+            why += f"; {DIED_BEFORE_START}"
         return False, f"{why}; last lines of {log}:\n{_tail(log)}"
     finally:
         shutil.rmtree(work, ignore_errors=True)
