@@ -14,9 +14,15 @@ the rotation vector's component along the axis turned about (degrees), with the 
 taken to the ground truth's nearest symmetric copy, so a turn about a body of revolution's own
 axis needs (and is scored for) nothing.
 
+``--depth-jitter DEG M`` measures the depth row with the rest of the pose off, as after a refiner's
+first iterations: before each depth perturbation the rotation and the image-plane offset are
+drawn as training perturbs them (std DEG per Euler axis, M metres in x and y), two draws per
+depth ratio. A network that reads depth only when all else is right loses its gain here.
+``--parts`` measures only the parts named (e.g. ``depth``).
+
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/pose_response.py --dataset build/default
 --refiner RUN [--renderer mesh|nerf] [--nerf-root DIR] [--split test] [--scenes ID ...]
-[--instances 40] [--out benchmarks/out/pose_response.json]``. Prints a Markdown table and writes
+[--instances 40] [--parts depth,x,...] [--depth-jitter DEG M] [--out benchmarks/out/pose_response.json]``. Prints a Markdown table and writes
 the JSON.
 """
 
@@ -43,11 +49,13 @@ from nerfpose.pose.errors import PoseInputError  # noqa: E402
 from nerfpose.pose.estimation import PoseEstimator  # noqa: E402
 from nerfpose.pose.renderers import load_renderers  # noqa: E402
 from nerfpose.pose.samples import symmetry_matrices  # noqa: E402
+from nerfpose.pose.training import perturb_poses  # noqa: E402
 
 PARTS = ("depth", "x", "y", "rot_x", "rot_y", "rot_z")
 DEPTH_RATIOS = (-0.05, -0.025, 0.025, 0.05)     # (a)'s 5 % depth std, half and once, both signs
 SHIFTS_M = (-0.01, -0.005, 0.005, 0.01)         # (a)'s 1 cm image-plane std
 ANGLES_DEG = (-15.0, -7.5, 7.5, 15.0)           # (a)'s 15 deg per-axis std
+JITTER_DRAWS = 2                                # --depth-jitter: rotation/xy draws per depth ratio
 
 
 def axis_rotation(axis: int, deg: float) -> np.ndarray:
@@ -133,10 +141,19 @@ def main(argv=None) -> int:
     ap.add_argument("--split", default="test")
     ap.add_argument("--scenes", type=int, nargs="+", default=None, metavar="ID")
     ap.add_argument("--instances", type=int, default=40, help="clean instances per object (default 40)")
+    ap.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {', '.join(PARTS)} (default all)")
+    ap.add_argument("--depth-jitter", type=float, nargs=2, default=None, metavar=("DEG", "M"),
+                    help="measure depth with the rotation and xy drawn off the truth by these stds")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "pose_response.json"))
     args = ap.parse_args(argv)
+    parts = [p for p in PARTS if p in args.parts.split(",")]
+    unknown = sorted(set(args.parts.split(",")) - set(PARTS))
+    if unknown or not parts:
+        ap.error(f"--parts {args.parts!r}: expected a comma list of {', '.join(PARTS)}")
+    if args.depth_jitter is not None and not all(np.isfinite(v) and v >= 0 for v in args.depth_jitter):
+        ap.error(f"--depth-jitter {args.depth_jitter}: expected two finite stds >= 0 (degrees, metres)")
     torch.set_num_threads(args.threads)
     try:
         inputs = load_inputs(args.dataset, args.split)
@@ -156,26 +173,36 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     rows: dict[int, dict[str, list]] = {}
+    instances: dict[int, int] = {}
+    jitter_rng = np.random.default_rng(0)
     amounts = {"depth": DEPTH_RATIOS, "x": SHIFTS_M, "y": SHIFTS_M}
     rgb_path = rgb = None
     for rec, g in targets:  # in image order: decode each image once
         if rec.rgb_path != rgb_path:
             rgb_path, rgb = rec.rgb_path, np.asarray(Image.open(rec.rgb_path).convert("RGB"))
-        for part in PARTS:
+        instances[g.obj_id] = instances.get(g.obj_id, 0) + 1
+        for part in parts:
             for amount in amounts.get(part, ANGLES_DEG):
-                T0 = perturbed(g.T_cam_obj, part, amount)
-                T1, _ = estimator.refine(rgb, rec.K, g.obj_id, T0, iterations=1)
-                rows.setdefault(g.obj_id, {}).setdefault(part, []).append(
-                    needed_and_applied(g.T_cam_obj, T0, T1, part, syms[g.obj_id]))
+                starts = [g.T_cam_obj]
+                if part == "depth" and args.depth_jitter is not None:
+                    starts = perturb_poses(np.repeat(g.T_cam_obj[None], JITTER_DRAWS, axis=0), jitter_rng,
+                                           args.depth_jitter[0], args.depth_jitter[1], 0.0)
+                for T_start in starts:
+                    T0 = perturbed(T_start, part, amount)
+                    T1, _ = estimator.refine(rgb, rec.K, g.obj_id, T0, iterations=1)
+                    rows.setdefault(g.obj_id, {}).setdefault(part, []).append(
+                        needed_and_applied(g.T_cam_obj, T0, T1, part, syms[g.obj_id]))
     result = {"dataset": args.dataset, "split": args.split, "scenes": args.scenes, "renderer": args.renderer,
-              "refiner": args.refiner, "objects": {str(o): {"instances": len(p["depth"]) // len(DEPTH_RATIOS),
-                                                            **{part: gains(p[part]) for part in PARTS}}
-                                                   for o, p in sorted(rows.items())}}
-    lines = [f"Refiner one-step gain (correlation) per part, {args.renderer} renderer, {args.split}: "
+              "refiner": args.refiner, "depth_jitter": args.depth_jitter,
+              "objects": {str(o): {"instances": instances[o], **{part: gains(p[part]) for part in parts}}
+                          for o, p in sorted(rows.items())}}
+    jitter = ("" if args.depth_jitter is None else
+              f"; depth with rotation and xy jittered by {args.depth_jitter[0]:g} deg / {args.depth_jitter[1]:g} m")
+    lines = [f"Refiner one-step gain (correlation) per part, {args.renderer} renderer, {args.split}{jitter}: "
              "1 = corrected in one step, 0 = ignored", "",
-             "| object | instances | " + " | ".join(PARTS) + " |", "|---|---|" + "---|" * len(PARTS)]
+             "| object | instances | " + " | ".join(parts) + " |", "|---|---|" + "---|" * len(parts)]
     for o, r in result["objects"].items():
-        cells = [f"{r[p]['gain']:.2f} ({r[p]['corr']:.2f})" if r[p]["gain"] is not None else "-" for p in PARTS]
+        cells = [f"{r[p]['gain']:.2f} ({r[p]['corr']:.2f})" if r[p]["gain"] is not None else "-" for p in parts]
         lines.append(f"| {o} | {r['instances']} | " + " | ".join(cells) + " |")
     md = "\n".join(lines) + "\n"
     print(md)

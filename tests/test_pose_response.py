@@ -5,6 +5,7 @@ correction. Pure geometry, no renderer and no network."""
 from __future__ import annotations
 
 import importlib.util
+import json
 
 import numpy as np
 import pytest
@@ -86,3 +87,30 @@ def test_depth_only_refiner_keeps_a_loadable_run_per_milestone(smoke_build, tmp_
         assert ck.step == step
         cfg = ck.train_config
         assert (cfg["rot_noise_deg"], cfg["xy_noise_m"], cfg["depth_noise"], cfg["refiner_iterations"]) == (0.0, 0.0, 0.05, 1)
+
+
+def test_a_refiner_started_from_another_and_its_depth_measured_under_jitter(smoke_build, tmp_path):
+    """pose_depth_only.py with --init and rotation/xy noise fine-tunes a real refiner; pose_response.py
+    measures that run's depth row alone with the rest of the pose jittered (two draws per ratio)."""
+    spec = importlib.util.spec_from_file_location("pose_depth_only", REPO / "benchmarks" / "pose_depth_only.py")
+    depth_only = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(depth_only)
+    from nerfpose.pose.checkpoint import load_pose_checkpoint
+
+    common = ["--dataset", str(smoke_build), "--crop", "32", "24", "--milestones", "1"]
+    assert depth_only.main([*common, "--out", str(tmp_path / "first")]) == 0
+    assert depth_only.main([*common, "--out", str(tmp_path / "second"), "--init", str(tmp_path / "first" / "s1"),
+                            "--rot-noise", "5", "--xy-noise", "0.003", "--lr", "1e-4", "--seed", "2"]) == 0
+    cfg = load_pose_checkpoint(tmp_path / "second" / "s1", device="cpu", head="refiner").train_config
+    assert (cfg["rot_noise_deg"], cfg["xy_noise_m"], cfg["lr"], cfg["seed"]) == (5.0, 0.003, 1e-4, 2)
+    out = tmp_path / "resp.json"
+    assert pose_response.main(["--dataset", str(smoke_build), "--refiner", str(tmp_path / "second" / "s1"),
+                               "--instances", "2", "--parts", "depth", "--depth-jitter", "5", "0.003",
+                               "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["depth_jitter"] == [5.0, 0.003] and res["objects"]
+    for r in res["objects"].values():
+        assert set(r) == {"instances", "depth"}
+        assert r["depth"]["n"] == r["instances"] * len(pose_response.DEPTH_RATIOS) * pose_response.JITTER_DRAWS
+    with pytest.raises(SystemExit):
+        pose_response.main(["--dataset", str(smoke_build), "--refiner", str(tmp_path / "second" / "s1"), "--parts", "depht"])
