@@ -27,9 +27,9 @@ MAX_FRAME = 1048574  # Scene.frame_end and PointCache.frame_end
 MAX_FOV_DEG = 170.0
 # Not a property's range but Blender's float32 geometry: a camera d metres from the scene places
 # its rays to about d x 2^-24, while a pixel there spans about d x fov / width, so the rounding's
-# share of a pixel depends on the angle per pixel alone, not on the distance. Measured (a beaker
-# 1.4-15 km away at 32 px, against a float64 ray cast): 3.1e-4 deg per pixel keeps mask IoU 0.985
-# and depth within 0.002 %, 3.1e-5 gives IoU 0.955, 3.1e-7 no overlap at all.
+# share of a pixel depends on the angle per pixel alone, not on the distance. Measured (a beaker at
+# 32 px against a float64 ray cast): 3.1e-4 deg per pixel (1.4 km away) keeps mask IoU 0.985 and
+# depth within 0.002 %, 3.1e-5 (14 km) gives IoU 0.955, 3.1e-7 (1400 km) no overlap at all.
 MIN_FOV_DEG_PER_PX = 3e-4
 
 
