@@ -110,9 +110,10 @@ def test_coarse_loss_falls_on_a_fixed_batch(data):
     assert trainer.cache is not None and trainer.cache.hits > 0  # repeated negatives came from the cache
 
 
-def test_resume_gives_the_uninterrupted_losses(data, tmp_path):
+@pytest.mark.parametrize("ramp", [0, 5], ids=["full-noise", "noise-ramp"])
+def test_resume_gives_the_uninterrupted_losses(data, tmp_path, ramp):
     root, samples, renderers = data
-    cfg = dict(stage="refiner", batch_size=4, augment=True, seed=3)
+    cfg = dict(stage="refiner", batch_size=4, augment=True, seed=3, noise_ramp_steps=ramp, noise_ramp_start=0.2)
     full = PoseTrainer(_config(root, steps=6, **cfg), samples, renderers)
     full.train(progress=False)
     first = PoseTrainer(_config(root, steps=3, **cfg), samples, renderers)
@@ -300,6 +301,50 @@ def test_lr_decay_steps_schedule():
                       ({"lr_decay": 0.0}, "--lr-decay 0.0"), ({"lr_decay": 2.0}, "--lr-decay 2.0")):
         with pytest.raises(PoseInputError, match=name):
             TrainConfig(**bad).validate()
+
+
+def test_noise_ramp_grows_rotation_and_xy_noise_and_keeps_depth_noise(data):
+    from nerfpose.pose.errors import PoseInputError
+    from nerfpose.pose.hypotheses import rotation_angles_deg
+    from nerfpose.pose.training import noise_scale
+
+    ramp = TrainConfig(noise_ramp_steps=100, noise_ramp_start=0.25)
+    assert [noise_scale(ramp, s) for s in (0, 50, 100, 10 ** 6)] == [0.25, 0.625, 1.0, 1.0]
+    assert noise_scale(TrainConfig(), 0) == 1.0  # no ramp: MegaPose's noise from the first step
+
+    root, samples, renderers = data
+    trainer = PoseTrainer(_config(root, stage="refiner", noise_ramp_steps=100), samples, renderers)
+    idx = list(range(len(samples)))
+    T_gt = np.stack([samples[i].T_cam_obj for i in idx])
+    T0 = trainer.perturbed_starts(idx, T_gt)  # step 0, start 0: only the depth is off
+    assert np.allclose(T0[:, :3, :3], T_gt[:, :3, :3]) and np.allclose(T0[:, :2, 3], T_gt[:, :2, 3])
+    log_ratio = np.log(T0[:, 2, 3] / T_gt[:, 2, 3])
+    assert np.all(log_ratio != 0) and 0.02 < np.std(log_ratio) < 0.1  # depth_noise 0.05, whole
+    trainer.step = 100  # the end of the ramp: MegaPose's 15 deg per axis and 1 cm
+    T1 = trainer.perturbed_starts(idx, T_gt)
+    angles = rotation_angles_deg(T1[:, :3, :3], T_gt[:, :3, :3]).diagonal()
+    assert np.median(angles) > 10 and np.all(np.abs(T1[:, :2, 3] - T_gt[:, :2, 3]) > 0)
+
+    for bad, name in (({"noise_ramp_steps": -1}, "--noise-ramp -1"), ({"noise_ramp_start": 1.5}, "--noise-ramp-start 1.5"),
+                      ({"noise_ramp_start": float("nan")}, "--noise-ramp-start nan"),
+                      ({"noise_ramp_steps": 10, "perturbation_pool": 2}, "pool is drawn once"),
+                      ({"noise_ramp_steps": 10, "stage": "coarse"}, "only the refiner")):
+        with pytest.raises(PoseInputError, match=name):
+            TrainConfig(**bad, steps=1).validate()
+
+
+def test_cli_noise_ramp_is_saved_and_fixed_on_resume(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--renderer", "mesh", "--stage", "refiner", "--backbone",
+              "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet", "--out", str(tmp_path / "r")]
+    assert main(common + ["--noise-ramp", "50", "--noise-ramp-start", "0.3", "--steps", "1"]) == 0
+    saved = read_pose_payload(tmp_path / "r")["train_config"]
+    assert (saved["noise_ramp_steps"], saved["noise_ramp_start"]) == (50, 0.3)
+    capsys.readouterr()
+    assert main(common + ["--resume", "--noise-ramp", "80", "--steps", "2"]) == 2
+    assert "--noise-ramp 80 (the run's: 50)" in capsys.readouterr().err
+    assert main(common + ["--resume", "--steps", "2"]) == 0
+    assert read_pose_payload(tmp_path / "r")["step"] == 2
 
 
 @pytest.mark.parametrize("field,value,message", [

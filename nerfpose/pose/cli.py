@@ -9,7 +9,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py and 
                         [--threads T] [--nerf-root DIR] [--scenes ID ...] [--checkpoint-every N] [--quiet]
                         [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|balanced|metres] [--rotation-weight W]
                         [--render-input rgb|rgb+alpha|rgb+normals] [--no-stem-pool]
-                        [--render-views 1|3|5] [--view-angle DEG]
+                        [--render-views 1|3|5] [--view-angle DEG] [--noise-ramp STEPS] [--noise-ramp-start F]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
 unknown renderer, an existing run without --resume) is one line naming it and exit code 2, before
@@ -98,6 +98,11 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--view-angle", type=float, default=None, metavar="DEG",
                    help="refiner with --render-views 3 or 5: how far the extra views turn the estimate about the "
                    "camera's y and x axes (default 15; MegaPose's views are 45 apart)")
+    p.add_argument("--noise-ramp", type=int, default=None, metavar="STEPS",
+                   help="refiner: grow the rotation and xy perturbation linearly over the first STEPS steps (a "
+                   "curriculum; the depth noise stays whole; default 0: the full noise from the start)")
+    p.add_argument("--noise-ramp-start", type=float, default=None, metavar="F",
+                   help="with --noise-ramp: the fraction of the rotation and xy noise at step 0 (default 0)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--strong-augment", action="store_true",
@@ -117,6 +122,7 @@ def _error(msg: str) -> int:
 _RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "lr", "seed", "warmup_steps",
                                              "checkpoint_every", "source", "synthetic_fraction", "loss_scale",
                                              "rotation_weight", "xy_output_scale", "render_input", "render_views")},
+                 "noise_ramp": "noise_ramp_steps", "noise_ramp_start": "noise_ramp_start",
                  "crop": "crop_size", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
 
 
@@ -155,6 +161,7 @@ def train_config_from_args(args):
                  "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,
                  "render_input": args.render_input, "render_views": args.render_views,
                  "view_angle_deg": args.view_angle,
+                 "noise_ramp_steps": args.noise_ramp, "noise_ramp_start": args.noise_ramp_start,
                  "crop_size": tuple(args.crop) if args.crop else None}
     for k, v in overrides.items():
         if v is not None:

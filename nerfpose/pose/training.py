@@ -6,7 +6,8 @@ images (``augment``), and:
 * refiner: perturbs each ground-truth pose (MegaPose's ``add_noise``: rotation noise per Euler
   axis in the object frame, std ``rot_noise_deg`` = 15 deg; image-plane translation std
   ``xy_noise_m`` = 1 cm; depth as a ratio, ``z *= exp(N(0, depth_noise))`` with 0.05 — our objects
-  sit 0.2-0.6 m away, where MegaPose's 5 cm would be 10-25 % of the depth), then runs
+  sit 0.2-0.6 m away, where MegaPose's 5 cm would be 10-25 % of the depth; ``noise_ramp_steps``
+  grows the rotation and xy noise from ``noise_ramp_start`` of their std, a curriculum), then runs
   ``refiner_iterations`` = 3 render-and-compare iterations. Each iteration's crop camera is built
   from the box of the current estimate's projected model points (as at inference), the render is
   made at that camera, the loss (disentangled point matching, min over symmetries) is scored on the
@@ -104,6 +105,9 @@ class TrainConfig:
     depth_noise: float = 0.05                   # std of log(z ratio)
     perturbation_pool: int = 0                  # 0: a fresh perturbation every time (MegaPose); N > 0: N fixed
                                                 # perturbations per sample drawn once (a finite set to overfit)
+    noise_ramp_steps: int = 0                   # > 0: the rotation and xy noise grow linearly over these steps,
+    noise_ramp_start: float = 0.0               # from this fraction of their std to all of it; depth noise stays
+                                                # whole (EXPERIMENTS.md: depth is read only when the rest is right)
     loss_scale: str = "diameter"                # diameter: point distances in units of each object's diameter
                                                 # (a 16 mm nut weighs as much as a 20 cm glass); balanced: rotation
                                                 # part in the object's diameter, xy and depth in the mean diameter
@@ -178,6 +182,14 @@ class TrainConfig:
         for name, v in (("rot_noise_deg", self.rot_noise_deg), ("xy_noise_m", self.xy_noise_m), ("depth_noise", self.depth_noise)):
             if not 0 <= v < math.inf:
                 raise PoseInputError(f"{name} {v}: expected a finite number >= 0")
+        if self.noise_ramp_steps < 0:
+            raise PoseInputError(f"--noise-ramp {self.noise_ramp_steps}: expected a number of steps >= 0 (0: no ramp)")
+        if not 0.0 <= self.noise_ramp_start <= 1.0:
+            raise PoseInputError(f"--noise-ramp-start {self.noise_ramp_start}: expected a fraction in [0, 1]")
+        if self.noise_ramp_steps and self.perturbation_pool > 0:
+            raise PoseInputError("--noise-ramp with perturbation_pool: the pool is drawn once, it cannot grow")
+        if self.noise_ramp_steps and self.stage != "refiner":
+            raise PoseInputError("--noise-ramp: only the refiner's inputs are perturbed")
         if any(int(s) != s or s < 1 for s in self.lr_decay_steps) or list(self.lr_decay_steps) != sorted(set(self.lr_decay_steps)):
             raise PoseInputError(f"--lr-decay-steps {' '.join(map(str, self.lr_decay_steps))}: "
                                  "expected increasing step numbers >= 1")
@@ -226,6 +238,16 @@ def scheduled_lr(cfg: TrainConfig, step: int) -> float:
     ``cfg.lr_decay`` once for every step of ``cfg.lr_decay_steps`` reached."""
     drops = sum(1 for s in cfg.lr_decay_steps if step >= s)
     return cfg.lr * min(1.0, (step + 1) / max(1, cfg.warmup_steps)) * cfg.lr_decay ** drops
+
+
+def noise_scale(cfg: TrainConfig, step: int) -> float:
+    """Fraction of ``rot_noise_deg`` and ``xy_noise_m`` used at step ``step`` (0-based): 1 without a
+    ramp; with one, linear from ``noise_ramp_start`` at step 0 to 1 at ``noise_ramp_steps``. A
+    function of the step alone, so a resumed run perturbs as one that never stopped."""
+    if cfg.noise_ramp_steps <= 0:
+        return 1.0
+    t = min(1.0, step / cfg.noise_ramp_steps)
+    return cfg.noise_ramp_start + (1.0 - cfg.noise_ramp_start) * t
 
 
 def perturb_poses(T: np.ndarray, rng: np.random.Generator, rot_deg: float, xy_m: float, depth_ratio: float) -> np.ndarray:
@@ -493,13 +515,18 @@ class PoseTrainer:
         x = render_crops(self.renderers, obj_rep, np.repeat(K_crop, V, axis=0), T_views, w, h, self.cache, C)
         return stack_views(x, V)
 
+    def perturbed_starts(self, idx: list[int], T_gt: np.ndarray) -> np.ndarray:
+        """The refiner's starting poses for this step: a draw from the fixed pool, or a fresh
+        perturbation of ``T_gt`` at this step's share of the noise (``noise_scale``)."""
+        cfg = self.cfg
+        if self.pool is not None:
+            return self.pool[idx, self.rng.integers(cfg.perturbation_pool, size=len(idx))]
+        k = noise_scale(cfg, self.step)
+        return perturb_poses(T_gt, self.rng, k * cfg.rot_noise_deg, k * cfg.xy_noise_m, cfg.depth_noise)
+
     def refiner_loss_for(self, idx: list[int], timer: StepTimer, n_synthetic: int = 0) -> torch.Tensor:
         batch = self.batch_inputs(idx, self.cfg.augment, n_synthetic)
-        if self.pool is not None:
-            T0 = self.pool[idx, self.rng.integers(self.cfg.perturbation_pool, size=len(idx))]
-        else:
-            T0 = perturb_poses(batch["T_gt"], self.rng, self.cfg.rot_noise_deg, self.cfg.xy_noise_m, self.cfg.depth_noise)
-        loss, _ = self.refine(batch, T0, timer)
+        loss, _ = self.refine(batch, self.perturbed_starts(idx, batch["T_gt"]), timer)
         return loss
 
     # coarse -----------------------------------------------------------------------------------
