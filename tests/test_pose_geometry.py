@@ -17,7 +17,7 @@ from nerfpose.assets.procedural import make_procedural
 from nerfpose.eval.symmetries import continuous_step_count
 from nerfpose.pose.crops import crop_cameras, crop_images, crop_windows, project_boxes
 from nerfpose.pose.hypotheses import coarse_rotations, cube_viewpoints, initial_poses, top_distinct
-from nerfpose.pose.losses import pad_symmetries, refiner_loss, symmetric_point_distance, symmetry_stack
+from nerfpose.pose.losses import pad_symmetries, refiner_loss, symmetric_point_distance, symmetric_truths, symmetry_stack
 from nerfpose.pose.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from nerfpose.pose.samples import symmetry_matrices
 from nerfpose.pose.update import apply_refiner_update
@@ -370,6 +370,13 @@ def test_symmetry_search_in_chunks_equals_the_full_minimum():
     for chunk in (1, 7 * B * 100 * 3, 1 << 23):
         got = symmetric_point_distance(R_pred, t_pred, T_gt, points, S, chunk_elements=chunk)
         assert torch.allclose(got, brute, rtol=0, atol=1e-15)
+    # the truths made once (as a training step does for its 3 parts x 3 iterations) give the same
+    truths = symmetric_truths(T_gt, points, S)
+    assert torch.allclose(truths, gt, rtol=0, atol=1e-15)
+    got = symmetric_point_distance(R_pred, t_pred, T_gt, points, S, truths=truths)
+    assert torch.allclose(got, brute, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="truths: expected"):
+        symmetric_point_distance(R_pred, t_pred, T_gt, points, S, truths=truths[:, :5])
 
 
 def test_refiner_loss_scale_divides_each_sample_by_its_own_scale():

@@ -56,7 +56,7 @@ from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device,
 from .crops import crop_cameras, crop_images, project_boxes
 from .errors import PoseInputError
 from .hypotheses import coarse_rotations, initial_poses, rotation_angles_deg  # noqa: F401 (re-exported)
-from .losses import coarse_loss, refiner_loss, symmetric_point_distance
+from .losses import coarse_loss, refiner_loss, symmetric_point_distance, symmetric_truths
 from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
 from .render_input import RENDER_INPUTS, layout_of, render_input_hwc, to_chw
 from .samples import ObjectSample, PoseObjectSamples
@@ -483,6 +483,7 @@ class PoseTrainer:
             scale = torch.tensor([self.samples.diameters[o] for o in batch["obj_ids"]], dtype=torch.float64, device=dev)
         if cfg.loss_scale == "balanced":
             translation_scale = torch.full_like(scale, float(np.mean(list(self.samples.diameters.values()))))
+        truths = symmetric_truths(T_gt, pts, syms) if with_loss else None  # one set for 3 parts x iterations
         T = T_start.copy()
         prev_boxes = batch["boxes"]
         losses = []
@@ -500,7 +501,7 @@ class PoseTrainer:
             K_crop_t = torch.as_tensor(K_crop, dtype=torch.float64, device=dev)
             if with_loss:
                 losses.append(refiner_loss(T_in, K_crop_t, out, T_gt, pts, syms, scale, cfg.rotation_weight,
-                                           translation_scale))
+                                           translation_scale, truths))
             T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
             timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
