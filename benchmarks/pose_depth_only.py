@@ -15,8 +15,9 @@ reading survives rotation and xy noise (``--rot-noise 5 --xy-noise 0.003``: a re
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/pose_depth_only.py --dataset OUT --crop 128 96
 --out RUN --milestones 500 1000 1500 2000 2500 [--minutes 37] [--seed 1] [--lr 3e-4] [--init RUN0]
-[--rot-noise DEG] [--xy-noise M]``; prints one JSON line per milestone (step, minutes, seconds per
-step, last loss).
+[--rot-noise DEG] [--xy-noise M] [--obj-ids ID ...] [--resume]``; prints one JSON line per milestone
+(step, minutes, seconds per step, last loss). ``--resume`` continues ``RUN/live`` exactly (give the
+run's own options again) to the milestones past its step.
 """
 
 from __future__ import annotations
@@ -58,17 +59,28 @@ def main(argv=None) -> int:
     ap.add_argument("--init", default=None, metavar="RUN0", help="start from this refiner's weights")
     ap.add_argument("--rot-noise", type=float, default=0.0, metavar="DEG", help="rotation std per Euler axis (default 0)")
     ap.add_argument("--xy-noise", type=float, default=0.0, metavar="M", help="x and y std in metres (default 0)")
+    ap.add_argument("--obj-ids", type=int, nargs="+", default=None, metavar="ID",
+                    help="train on these objects' instances only (default all)")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue RUN/live exactly from its step (same options), to the milestones past it")
     args = ap.parse_args(argv)
+    if args.resume and args.init:
+        ap.error("--resume continues RUN/live; --init starts a new run: give one")
     milestones = sorted(set(args.milestones))
     out = Path(args.out)
     cfg = depth_only_config(args.dataset, args.crop, args.seed, milestones[0], args.lr, args.rot_noise, args.xy_noise)
     samples = PoseObjectSamples(cfg.dataset, split=cfg.split, min_visib_fract=cfg.min_visib_fract,
-                                min_box_px=cfg.min_box_px, n_points=cfg.n_points, seed=cfg.seed)
+                                min_box_px=cfg.min_box_px, n_points=cfg.n_points, seed=cfg.seed, obj_ids=args.obj_ids)
     network = init_network(args.init, "refiner") if args.init else None
     trainer = PoseTrainer(cfg, samples, load_renderers(cfg.dataset, "mesh", obj_ids=samples.obj_ids), network=network,
                           init_from=args.init)
+    if args.resume:
+        live = out / "live" / "checkpoint.pt"
+        if not live.is_file():
+            ap.error(f"--resume: {live} does not exist")
+        trainer.load_resume(live)
     t0 = time.time()
-    for m in milestones:
+    for m in (m for m in milestones if m > trainer.step):
         trainer.cfg.steps = m
         s = trainer.train(out_dir=out / "live", progress=False)
         shutil.copytree(out / "live", out / f"s{m}", dirs_exist_ok=True)

@@ -9,6 +9,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from conftest import REPO
 from nerfpose.pose.samples import symmetry_matrices
@@ -114,3 +115,25 @@ def test_a_refiner_started_from_another_and_its_depth_measured_under_jitter(smok
         assert r["depth"]["n"] == r["instances"] * len(pose_response.DEPTH_RATIOS) * pose_response.JITTER_DRAWS
     with pytest.raises(SystemExit):
         pose_response.main(["--dataset", str(smoke_build), "--refiner", str(tmp_path / "second" / "s1"), "--parts", "depht"])
+
+
+def test_depth_only_resume_continues_exactly_and_obj_ids_restrict_the_samples(smoke_build, tmp_path):
+    """pose_depth_only.py --resume continues RUN/live to the later milestones with the weights an
+    uninterrupted run reaches; --obj-ids trains on those objects' instances alone."""
+    spec = importlib.util.spec_from_file_location("pose_depth_only", REPO / "benchmarks" / "pose_depth_only.py")
+    depth_only = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(depth_only)
+    from nerfpose.pose.checkpoint import load_pose_checkpoint
+
+    common = ["--dataset", str(smoke_build), "--crop", "32", "24", "--obj-ids", "1"]
+    assert depth_only.main([*common, "--out", str(tmp_path / "once"), "--milestones", "1", "2"]) == 0
+    assert depth_only.main([*common, "--out", str(tmp_path / "legs"), "--milestones", "1"]) == 0
+    assert depth_only.main([*common, "--out", str(tmp_path / "legs"), "--milestones", "1", "2", "--resume"]) == 0
+    once = load_pose_checkpoint(tmp_path / "once" / "s2", device="cpu", head="refiner")
+    legs = load_pose_checkpoint(tmp_path / "legs" / "s2", device="cpu", head="refiner")
+    assert once.step == legs.step == 2
+    assert once.dataset["obj_ids"] == [1]
+    a, b = once.network.state_dict(), legs.network.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(SystemExit):
+        depth_only.main([*common, "--out", str(tmp_path / "none"), "--milestones", "1", "--resume"])
