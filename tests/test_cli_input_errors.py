@@ -22,6 +22,7 @@ CASES = [  # (argv after `nerfpose`, with OUT for the output folder; text the er
     (["nerf", "train", "--dataset", "OUT", "--object", "1", "--minutes", "nan"], "--minutes nan: expected a finite number > 0"),
     (["nerf", "train", "--dataset", "OUT", "--object", "1", "--steps", "-3"], "--steps -3: expected an integer >= 0"),
     (["nerf", "train-all", "--dataset", "OUT", "--timeout", "inf"], "--timeout inf: expected a finite number > 0"),
+    (["nerf", "train-all", "--dataset", "OUT", "--threads", "0"], "--threads 0: expected an integer >= 1"),
     (["nerf", "render", "--checkpoint", "OUT", "--out", "OUT", "--orbit", "2", "--elevation", "nan"],
      "--elevation nan: expected a finite number within [-90, 90]"),
     (["nerf", "render", "--checkpoint", "OUT", "--out", "OUT", "--orbit", "2", "--distance", "-1"],

@@ -63,10 +63,15 @@ def test_train_all_trains_indexes_skips_and_reruns_only_what_is_missing(dataset)
     assert res.returncode == 0 and "2 up to date, 0 to train" in res.stdout
     assert {i: mtimes(dataset / "nerf" / f"obj_{i:06d}") for i in captured} == before
 
-    # a removed checkpoint folder retrains that object only
+    # each job's torch threads: the cores shared out among the workers, unless --threads says
+    log = (dataset / "logs" / "nerf__obj_000001.log").read_text()
+    assert f"{max(1, (os.cpu_count() or 1) // 2)} torch thread(s)" in log
+
+    # a removed checkpoint folder retrains that object only (here on the one thread asked for)
     shutil.rmtree(dataset / "nerf" / "obj_000002")
-    res = train_all(dataset)
+    res = train_all(dataset, "--threads", "1")
     assert res.returncode == 0 and "1 up to date, 1 to train" in res.stdout and "nerf/obj_000002: done" in res.stdout
+    assert "1 torch thread(s)" in (dataset / "logs" / "nerf__obj_000002.log").read_text()
     assert mtimes(dataset / "nerf" / "obj_000001") == before[1]
     assert [e["object_id"] for e in json.loads((dataset / "nerf" / "index.json").read_text())["objects"]] == [1, 2]
 

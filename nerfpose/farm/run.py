@@ -213,16 +213,17 @@ def threads_per_worker(workers: int, cores: int | None = None) -> int:
 
 def run_local(out_root: Path, jobs: list[Job], workers: int, timeout_s: float | None, retries: int,
               on_result: Callable[[JobResult], None],
-              on_views: Callable[[str, int], None] | None = None) -> list[JobResult]:
+              on_views: Callable[[str, int], None] | None = None, threads: int | None = None) -> list[JobResult]:
     """Jobs through joblib, ``workers`` at a time (threads suffice: each job is a process).
 
-    ``on_views(job_id, n)`` hears about views as a job's log reports them.
+    ``on_views(job_id, n)`` hears about views as a job's log reports them. ``threads`` per job
+    defaults to the cores shared out among the workers.
     """
     import queue
 
     from joblib import Parallel, delayed
 
-    threads = threads_per_worker(workers)
+    threads = threads or threads_per_worker(workers)
     # Each worker slot owns one GPU index (taken modulo the GPUs Cycles finds): with several
     # GPUs and workers, concurrent jobs render on different cards.
     slots: queue.Queue[int] = queue.Queue()
@@ -243,21 +244,21 @@ def run_local(out_root: Path, jobs: list[Job], workers: int, timeout_s: float | 
     return list(parallel(delayed(one)(j) for j in jobs))
 
 
-def _dask_task(out_root: str, job: Job, timeout_s: float | None, retries: int) -> JobResult:
+def _dask_task(out_root: str, job: Job, timeout_s: float | None, retries: int, threads: int | None = None) -> JobResult:
     """Runs on a Dask worker: the same run_job, with threads shared among the worker's slots."""
     from distributed import get_worker
 
-    return run_job(Path(out_root), job, threads_per_worker(get_worker().state.nthreads), None, timeout_s, retries)
+    return run_job(Path(out_root), job, threads or threads_per_worker(get_worker().state.nthreads), None, timeout_s, retries)
 
 
 def run_dask(out_root: Path, jobs: list[Job], scheduler: str, timeout_s: float | None, retries: int,
-             on_result: Callable[[JobResult], None]) -> list[JobResult]:
-    """Jobs on an existing Dask distributed cluster (``tcp://host:port``)."""
+             on_result: Callable[[JobResult], None], threads: int | None = None) -> list[JobResult]:
+    """Jobs on an existing Dask distributed cluster (``tcp://host:port``); ``threads`` per job as run_local."""
     from distributed import Client, as_completed
 
     results = []
     with Client(scheduler, timeout="30s") as client:
-        futures = [client.submit(_dask_task, str(out_root), j, timeout_s, retries, pure=False, key=f"nerfpose-{job_slug(j.job_id)}-{time.time_ns()}")
+        futures = [client.submit(_dask_task, str(out_root), j, timeout_s, retries, threads, pure=False, key=f"nerfpose-{job_slug(j.job_id)}-{time.time_ns()}")
                    for j in jobs]
         by_future = dict(zip(futures, jobs))
         for fut in as_completed(futures):

@@ -118,7 +118,8 @@ def _cmd_train_all(args) -> int:
         raise ValueError(f"--objects {args.objects!r}: expected comma-separated object ids") from None
     try:
         return train_all(args.dataset, workers=args.workers, scheduler=args.scheduler, steps=args.steps, object_ids=ids,
-                         mode=args.mode, seed=args.seed, timeout_s=args.timeout, retries=args.retries, quiet=args.quiet)
+                         mode=args.mode, seed=args.seed, timeout_s=args.timeout, retries=args.retries, quiet=args.quiet,
+                         threads=args.threads)
     except BuildLockedError as exc:  # as dataset build: exit 3 while another run writes there
         print(f"nerfpose nerf: error: {exc}", file=sys.stderr)
         return 3
@@ -250,6 +251,9 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
     a.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     a.add_argument("--timeout", type=float, default=None, metavar="S", help="per-job time limit, seconds")
     a.add_argument("--retries", type=int, default=1, help="retries of a failed job (default 1)")
+    a.add_argument("--threads", type=int, default=None,
+                   help="torch threads per job (default: the cores shared out among the workers; "
+                        "1 when other work holds cores)")
     a.add_argument("--quiet", action="store_true", help="print failures only")
     a.set_defaults(func=run, nerf_func=_cmd_train_all)
 

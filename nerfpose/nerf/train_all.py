@@ -108,8 +108,13 @@ def load_nerf_index(root: str | Path) -> dict:
 
 def train_all(dataset: str | Path, workers: int = 1, scheduler: str | None = None, steps: int | None = None,
               object_ids: list[int] | None = None, mode: str = "object", seed: int = 0, timeout_s: float | None = None,
-              retries: int = 1, quiet: bool = False) -> int:
-    """Train what is missing, write the NeRF index. Returns 0, or 1 when a job failed."""
+              retries: int = 1, quiet: bool = False, threads: int | None = None) -> int:
+    """Train what is missing, write the NeRF index. Returns 0, or 1 when a job failed.
+
+    ``threads``: torch threads per job (default: the cores shared out among the workers). One
+    thread per job is much faster when other work holds cores: a job with two threads beside two
+    busy processes measured 5x slower than with one (EXPERIMENTS.md, session 33).
+    """
     check_execution(workers, timeout_s, retries)
     index = DatasetIndex.load(dataset)
     root = index.root
@@ -132,9 +137,9 @@ def train_all(dataset: str | Path, workers: int = 1, scheduler: str | None = Non
         say(f"{len(wanted)} NeRFs: {len(wanted) - len(todo)} up to date, {len(todo)} to train"
             + (f" on {scheduler}" if scheduler else f" with {workers} worker(s)"))
         if scheduler:
-            results = run_dask(root, todo, scheduler, timeout_s, retries, on_result=on_result)
+            results = run_dask(root, todo, scheduler, timeout_s, retries, on_result=on_result, threads=threads)
         else:
-            results = run_local(root, todo, workers, timeout_s, retries, on_result=on_result)
+            results = run_local(root, todo, workers, timeout_s, retries, on_result=on_result, threads=threads)
         nerf_index = write_nerf_index(root, jobs)
     failed = [r for r in results if r.status == "failed"]
     for e in nerf_index["objects"]:

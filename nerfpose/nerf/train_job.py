@@ -54,7 +54,8 @@ def run(spec: dict, spec_hash: str, run_cfg: dict) -> Path:
             "spec_hash": spec_hash}
     trainer = NerfTrainer(cfg, train, test, device=_device(run_cfg.get("gpu_index")), meta=meta)
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
-    log(f"object {obj}: {len(train)} train views, {trainer.n_rays_pool} rays, {cfg.train.steps} steps on {trainer.device}")
+    log(f"object {obj}: {len(train)} train views, {trainer.n_rays_pool} rays, {cfg.train.steps} steps on {trainer.device}, "
+        f"{torch.get_num_threads()} torch thread(s)")
     t0 = time.perf_counter()
     trainer.train(steps=cfg.train.steps, out_dir=run_dir, progress=False,
                   on_eval=lambda s, t, p: log(f"step {s} ({t:.0f} s): test PSNR {p:.2f} dB"))
