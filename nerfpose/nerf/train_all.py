@@ -113,7 +113,7 @@ def train_all(dataset: str | Path, workers: int = 1, scheduler: str | None = Non
 
     ``threads``: torch threads per job (default: the cores shared out among the workers). One
     thread per job is much faster when other work holds cores: a job with two threads beside two
-    busy processes measured 5x slower than with one (EXPERIMENTS.md, session 33).
+    busy processes measured 5x slower than with one (nerfpose/pose/EXPERIMENTS.md, session 33).
     """
     check_execution(workers, timeout_s, retries)
     index = DatasetIndex.load(dataset)
