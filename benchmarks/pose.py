@@ -18,7 +18,8 @@ shaders: glass, metal, ...):
     own logs (the last steps' history they store).
 
 Checkpoints: ``--coarse`` / ``--refiner`` (run folders), or, when not given, small narrow ones
-trained here on ``train_pbr`` with the mesh renderer for ``--train-minutes`` each.
+trained here on ``train_pbr`` with the mesh renderer for ``--train-minutes`` each. Several
+``--refiner`` runs refine together with the mean of their updates (``nerfpose/pose/ensemble.py``).
 
 Run: ``.venv/bin/python benchmarks/pose.py [--dataset build/default] [--coarse RUN --refiner RUN [--nerf-refiner RUN]]
 [--train-minutes 4] [--renderers mesh,nerf] [--nerf-root DIR] [--parts a,b] [--out benchmarks/out/pose.json]``.
@@ -45,6 +46,7 @@ from nerfpose.eval.report import run_eval  # noqa: E402
 from nerfpose.formats.bop_read import read_model_points, read_models_info  # noqa: E402
 from nerfpose.pose.checkpoint import load_pose_checkpoint, resolve_device  # noqa: E402
 from nerfpose.pose.detections import load_inputs  # noqa: E402
+from nerfpose.pose.ensemble import load_refiners  # noqa: E402
 from nerfpose.pose.errors import PoseInputError  # noqa: E402
 from nerfpose.pose.hypotheses import N_COARSE_ROTATIONS  # noqa: E402
 from nerfpose.pose.estimation import PoseEstimator, estimate_dataset  # noqa: E402
@@ -260,9 +262,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dataset", default=str(REPO / "build" / "default"))
     ap.add_argument("--coarse", default=None, metavar="RUN")
-    ap.add_argument("--refiner", default=None, metavar="RUN")
-    ap.add_argument("--nerf-refiner", default=None, metavar="RUN",
-                    help="refiner for the nerf renderer's rows (e.g. one fine-tuned on NeRF renders; default --refiner)")
+    ap.add_argument("--refiner", default=None, nargs="+", metavar="RUN",
+                    help="refiner run(s); several refine with the mean of their updates (nerfpose/pose/ensemble.py)")
+    ap.add_argument("--nerf-refiner", default=None, nargs="+", metavar="RUN",
+                    help="refiner(s) for the nerf renderer's rows (e.g. fine-tuned on NeRF renders; default --refiner)")
     ap.add_argument("--train-minutes", type=float, default=4.0, help="per network, when --coarse/--refiner are not given")
     ap.add_argument("--renderers", default="mesh,nerf")
     ap.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default DATASET/nerf)")
@@ -287,9 +290,11 @@ def main(argv=None) -> int:
         return 2
     try:  # the device and the given checkpoints, before anything is written
         resolve_device(args.device)
-        for run, head in ((args.coarse, "coarse"), (args.refiner, "refiner"), (args.nerf_refiner, "refiner")):
-            if run:
-                load_pose_checkpoint(run, "cpu", head=head)
+        if args.coarse:
+            load_pose_checkpoint(args.coarse, "cpu", head="coarse")
+        for runs in (args.refiner, args.nerf_refiner):
+            if runs:
+                load_refiners(runs, "cpu")
     except PoseInputError as exc:
         print(f"benchmarks/pose.py: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
@@ -317,12 +322,13 @@ def main(argv=None) -> int:
     if coarse is None and "b" in parts:
         coarse = str(train_small(args.dataset, "coarse", args.train_minutes, work / "train_coarse", args.device, args.threads))
     if refiner is None:
-        refiner = str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))
+        refiner = [str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))]
     nerf_refiner = args.nerf_refiner or refiner
 
     res = {"dataset": args.dataset, "split": split, "scenes": args.scenes, "device": args.device, "threads": args.threads,
-           "coarse": coarse, "refiner": refiner, "nerf_refiner": nerf_refiner, "families": {str(k): v for k, v in families.items()},
-           "parts": sorted(parts), "pose_hypotheses": args.pose_hypotheses, "training": [training_cost(c) for c in dict.fromkeys((coarse, refiner, nerf_refiner)) if c],
+           "coarse": coarse, "refiner": " + ".join(refiner), "nerf_refiner": " + ".join(nerf_refiner),
+           "families": {str(k): v for k, v in families.items()}, "parts": sorted(parts), "pose_hypotheses": args.pose_hypotheses,
+           "training": [training_cost(c) for c in dict.fromkeys((coarse, *refiner, *nerf_refiner)) if c],
            "renderers": {}}
     inputs = load_inputs(args.dataset, split)
     info = read_models_info(args.dataset)
@@ -339,7 +345,7 @@ def main(argv=None) -> int:
             print(f"{r}: skipped ({res['renderers'][r]['skipped']})", file=sys.stderr)
             continue
         refiner_r = nerf_refiner if r == "nerf" else refiner
-        ck_r = load_pose_checkpoint(refiner_r, args.device, head="refiner")
+        ck_r = load_refiners(refiner_r, args.device)
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
         scene_ids = None if args.scenes is None else set(args.scenes)
         rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, scene_ids=scene_ids)}

@@ -205,3 +205,57 @@ def test_detections_file_with_the_gt_boxes_gives_the_gt_run(smoke_build, checkpo
         np.testing.assert_allclose(b[k].R, a[k].R, atol=1e-9)
         np.testing.assert_allclose(b[k].t, a[k].t, atol=1e-9)
         assert b[k].score == pytest.approx(0.5 * a[k].score)
+
+
+def _gt_init_poses(smoke_build: Path, path: Path) -> list[Estimate]:
+    init = [Estimate(s, i, g["obj_id"], 0.5, np.array(g["cam_R_m2c"], float).reshape(3, 3),
+                     np.array(g["cam_t_m2c"], float) / 1000.0)
+            for (s, i), lst in sorted(_gt(smoke_build).items()) for g in lst if g["visib_fract"] > 0]
+    write_results(str(path), init)
+    return init
+
+
+def test_two_refiners_refine_with_the_mean_of_their_updates(smoke_build, checkpoints, tmp_path, capsys):
+    """A refiner whose head is the negation of another's outputs exactly the negated update, so
+    the two together (the mean of their outputs) are a zero update: ground truth comes back
+    unchanged, where either alone moves it. A member seeing other inputs is refused by name."""
+    torch.manual_seed(3)
+    cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow"}
+    net = PoseNetwork("refiner", backbone="narrow", render_channels=3)
+    torch.nn.init.normal_(net.head.weight, std=0.05)
+    torch.nn.init.normal_(net.head.bias, std=0.05)
+    plus = save_pose_checkpoint(tmp_path / "plus", net, None, 0, cfg)
+    with torch.no_grad():
+        net.head.weight.neg_()
+        net.head.bias.neg_()
+    minus = save_pose_checkpoint(tmp_path / "minus", net, None, 0, cfg)
+    init = _gt_init_poses(smoke_build, tmp_path / "init.csv")
+    want = {(e.scene_id, e.im_id, e.obj_id): e for e in init}
+
+    def refined(*refiners, name):
+        out = tmp_path / f"{name}.csv"
+        rc, err = _estimate(smoke_build, {**checkpoints, "refiner": refiners[0]}, out, "--init-poses",
+                            str(tmp_path / "init.csv"), "--refiner", *map(str, refiners), capsys=capsys)
+        assert rc == 0, err
+        return {(e.scene_id, e.im_id, e.obj_id): e for e in read_results(str(out))}
+
+    alone = refined(plus, name="plus")
+    assert alone.keys() == want.keys()
+    moved = [float(np.linalg.norm(alone[k].t - want[k].t)) for k in want]
+    assert min(moved) > 1e-5  # one member alone changes every pose
+    both = refined(plus, minus, name="both")
+    assert both.keys() == want.keys()
+    for k, e in want.items():
+        np.testing.assert_allclose(both[k].R, e.R, atol=1e-12)
+        np.testing.assert_allclose(both[k].t, e.t, atol=1e-12)
+
+    other = save_pose_checkpoint(tmp_path / "other_crop", net, None, 0, {**cfg, "crop_size": [40, 30]})
+    out = tmp_path / "bad.csv"
+    rc, err = _estimate(smoke_build, checkpoints, out, "--init-poses", str(tmp_path / "init.csv"),
+                        "--refiner", str(plus), str(other), capsys=capsys)
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "other_crop" in lines[0] and "crop_size" in lines[0], err
+    assert not out.exists()
+    rc, err = _estimate(smoke_build, checkpoints, out, "--init-poses", str(tmp_path / "init.csv"),
+                        "--refiner", str(plus), str(checkpoints["coarse"]), capsys=capsys)
+    assert rc == 2 and "--refiner" in err and "coarse" in err and not out.exists(), err

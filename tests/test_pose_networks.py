@@ -129,3 +129,21 @@ def test_refiner_xy_outputs_are_the_head_times_the_scale():
             PoseNetwork("refiner", "narrow", xy_output_scale=bad)
     with pytest.raises(ValueError, match="xy_output_scale"):
         PoseNetwork("coarse", "narrow", xy_output_scale=10.0)
+
+
+def test_refiner_ensemble_is_the_mean_of_its_members():
+    from nerfpose.pose.ensemble import RefinerEnsemble
+
+    torch.manual_seed(4)
+    members = [PoseNetwork("refiner", "narrow", render_channels=3).eval() for _ in range(3)]
+    for m in members:
+        torch.nn.init.normal_(m.head.weight, std=0.1)
+    obs, ren = batch(4, 3, seed=1)
+    with torch.no_grad():
+        outs = [m(obs, ren) for m in members]
+        got = RefinerEnsemble(members).eval()(obs, ren)
+        one = RefinerEnsemble(members[:1]).eval()(obs, ren)
+    assert got.shape == (4, 9)
+    np.testing.assert_allclose(got.numpy(), ((outs[0] + outs[1] + outs[2]) / 3).numpy(), rtol=1e-5, atol=1e-7)
+    assert torch.equal(one, outs[0])
+    assert not torch.allclose(outs[0], outs[1])  # the members differ, so the mean is not any one of them

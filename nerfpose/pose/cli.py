@@ -333,7 +333,9 @@ def add_estimate_parser(subparsers) -> None:
     p.add_argument("--split", default="test", help="split folder of the images (default test)")
     p.add_argument("--renderer", required=True, choices=("mesh", "nerf"), help="what renders the hypotheses")
     p.add_argument("--coarse", default=None, metavar="CKPT", help="coarse run folder or checkpoint.pt")
-    p.add_argument("--refiner", required=True, metavar="CKPT", help="refiner run folder or checkpoint.pt")
+    p.add_argument("--refiner", required=True, nargs="+", metavar="CKPT",
+                   help="refiner run folder or checkpoint.pt; several (same crop and render input) refine with "
+                        "the mean of their updates")
     p.add_argument("--iterations", type=int, default=3, help="refiner iterations (default 3)")
     p.add_argument("--pose-hypotheses", type=int, default=1, metavar="K",
                    help="refine the K best coarse hypotheses and keep the one the coarse network scores highest "

@@ -1,0 +1,88 @@
+"""Several refiners used as one: each iteration's update is the mean of their 9 outputs.
+
+The outputs are additive in ``update.py``'s parametrisation (a 6D offset from the identity, crop
+pixels, the log of the depth ratio), so their mean is one update of the same kind; members whose
+updates are close average to the update between them. On a CPU with two cores, two refiners
+trained side by side on one thread each cost the wall-clock time of one, and their mean uses both.
+
+The members must see the same inputs: crop size and growth, render channels, rendered views and
+their angle. Anything else (backbone, training data, seed, renderer trained on) may differ.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from .checkpoint import PoseCheckpoint, load_pose_checkpoint
+from .errors import PoseInputError
+from .views import DEFAULT_VIEW_ANGLE_DEG
+
+
+class RefinerEnsemble(nn.Module):
+    """forward(observed, rendered) -> the mean of the members' (B, 9) refiner outputs."""
+
+    def __init__(self, members: list[nn.Module]) -> None:
+        super().__init__()
+        if not members:
+            raise ValueError("RefinerEnsemble: expected at least one member network")
+        self.members = nn.ModuleList(members)
+        first = members[0]
+        self.head_kind = "refiner"
+        self.render_channels = int(first.render_channels)
+        self.render_views = int(getattr(first, "render_views", 1))
+        self.stem_pool = getattr(first, "stem_pool", True)
+
+    @property
+    def config(self) -> dict:
+        return {"ensemble": [m.config for m in self.members]}
+
+    def forward(self, observed: torch.Tensor, rendered: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m(observed, rendered) for m in self.members]).mean(dim=0)
+
+
+def _inputs_of(ck: PoseCheckpoint) -> dict:
+    """What a refiner's inputs depend on: members must agree on all of it."""
+    views = int(getattr(ck.network, "render_views", 1))
+    return {"crop_size": tuple(ck.crop_size), "crop_scale": float(ck.crop_scale),
+            "render_channels": int(ck.render_channels), "render_views": views,
+            "view_angle_deg": float(ck.train_config.get("view_angle_deg", DEFAULT_VIEW_ANGLE_DEG)) if views > 1 else None}
+
+
+def combine_refiners(checkpoints: list[PoseCheckpoint]) -> PoseCheckpoint:
+    """One PoseCheckpoint whose network is the members' mean (a single member is returned as is).
+
+    The result keeps the first member's facts (path, step, training config) and lists every
+    member's path and step in ``extra["members"]``. Members that are not refiners, or that see
+    other inputs than the first, are a PoseInputError naming the file and the field.
+    """
+    if not checkpoints:
+        raise PoseInputError("--refiner: expected at least one refiner checkpoint")
+    for ck in checkpoints:
+        if ck.head != "refiner":
+            raise PoseInputError(f"{ck.path}: a {ck.head} checkpoint given as --refiner, expected a refiner checkpoint")
+    if len(checkpoints) == 1:
+        return checkpoints[0]
+    first = _inputs_of(checkpoints[0])
+    for ck in checkpoints[1:]:
+        for key, value in _inputs_of(ck).items():
+            if value != first[key]:
+                raise PoseInputError(f"{ck.path}: {key} {value}, but the first --refiner "
+                                     f"({checkpoints[0].path}) has {first[key]}: refiners used together must see the same inputs")
+    members = [{"path": str(ck.path), "step": ck.step} for ck in checkpoints]
+    net = RefinerEnsemble([ck.network for ck in checkpoints]).eval()
+    return dataclasses.replace(checkpoints[0], network=net, optimizer_state=None,
+                               extra={**checkpoints[0].extra, "members": members})
+
+
+def load_refiners(paths, device: str | torch.device = "auto") -> PoseCheckpoint:
+    """``paths`` (one run folder/checkpoint or several) loaded and combined by ``combine_refiners``.
+
+    Loaded without a head check so a coarse checkpoint among them is named as given to --refiner.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    return combine_refiners([load_pose_checkpoint(p, device) for p in paths])
