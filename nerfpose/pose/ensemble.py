@@ -56,14 +56,16 @@ def combine_refiners(checkpoints: list[PoseCheckpoint]) -> PoseCheckpoint:
     """One PoseCheckpoint whose network is the members' mean (a single member is returned as is).
 
     The result keeps the first member's facts (path, step, training config) and lists every
-    member's path and step in ``extra["members"]``. Members that are not refiners, or that see
-    other inputs than the first, are a PoseInputError naming the file and the field.
+    member's path and step in ``extra["members"]``. Members that fail ``check_checkpoints`` as a
+    refiner, or that see other inputs than the first, are a PoseInputError naming the file and
+    the field.
     """
+    from .estimation import check_checkpoints  # here: estimation imports this module in its functions
+
     if not checkpoints:
         raise PoseInputError("--refiner: expected at least one refiner checkpoint")
-    for ck in checkpoints:
-        if ck.head != "refiner":
-            raise PoseInputError(f"{ck.path}: a {ck.head} checkpoint given as --refiner, expected a refiner checkpoint")
+    for ck in checkpoints:  # each on its own: head, crop size, render channels
+        check_checkpoints(None, ck)
     if len(checkpoints) == 1:
         return checkpoints[0]
     first = _inputs_of(checkpoints[0])

@@ -299,7 +299,7 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     Every input is checked first (dataset index and split, detections or initial poses,
     checkpoints, renderers): a problem is a one-line :class:`PoseInputError` and nothing is
     written. ``refiner`` is one checkpoint or several, whose updates are averaged
-    (``ensemble.combine_refiners``). The CSV is written to a temporary name and renamed at the
+    (``ensemble.load_refiners``). The CSV is written to a temporary name and renamed at the
     end. ``time`` is, per image as BOP defines it, the seconds spent estimating all of that
     image's objects (image decoding excluded). Returns a summary with the mean per-object timings.
     """
@@ -309,7 +309,7 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     from ..formats.bop_read import BOPFormatError, read_model_points
     from .checkpoint import load_pose_checkpoint, resolve_device
     from .detections import load_inputs
-    from .ensemble import combine_refiners
+    from .ensemble import load_refiners
     from .renderers import load_renderers
 
     # ---- validation: nothing below this block may fail on user input
@@ -323,10 +323,7 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
         raise PoseInputError(f"--pose-hypotheses {pose_hypotheses}: the coarse stage's option, and --init-poses "
                              "skips that stage (expected 1 with --init-poses)")
     dev = resolve_device(device)
-    members = [load_pose_checkpoint(p, dev) for p in ([refiner] if isinstance(refiner, (str, Path)) else refiner)]
-    for ck in members:
-        check_checkpoints(None, ck)
-    ck_refiner = combine_refiners(members)  # several: the mean of their updates (ensemble.py)
+    ck_refiner = load_refiners(refiner, dev)  # several: the mean of their updates (ensemble.py)
     ck_coarse = load_pose_checkpoint(coarse, dev) if (coarse is not None and init_poses is None) else None
     check_checkpoints(ck_coarse, ck_refiner)
     obj_ids = sorted({t.obj_id for t in inputs.targets})
@@ -409,6 +406,6 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
             "mean_per_object": mean,
             "per_estimate": [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, **tm}
                              for t, _, _, tm in results], "device": str(dev), "renderer": renderer_kind,
-            "refiner_step": ck_refiner.step, "refiners": [{"path": str(c.path), "step": c.step} for c in members],
+            "refiner_step": ck_refiner.step, "refiners": ck_refiner.extra.get("members") or [{"path": str(ck_refiner.path), "step": ck_refiner.step}],
             "coarse_step": ck_coarse.step if ck_coarse else None,
             "pose_hypotheses": int(pose_hypotheses)}
