@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .checkpoint import PoseCheckpoint, load_pose_checkpoint
+from .checkpoint import PoseCheckpoint, check_checkpoints, load_pose_checkpoint
 from .errors import PoseInputError
 from .views import DEFAULT_VIEW_ANGLE_DEG
 
@@ -60,8 +60,6 @@ def combine_refiners(checkpoints: list[PoseCheckpoint]) -> PoseCheckpoint:
     refiner, or that see other inputs than the first, are a PoseInputError naming the file and
     the field.
     """
-    from .estimation import check_checkpoints  # here: estimation imports this module in its functions
-
     if not checkpoints:
         raise PoseInputError("--refiner: expected at least one refiner checkpoint")
     for ck in checkpoints:  # each on its own: head, crop size, render channels

@@ -39,9 +39,9 @@ import numpy as np
 import torch
 
 from . import crops, hypotheses
-from .checkpoint import PoseCheckpoint
+from .checkpoint import PoseCheckpoint, check_checkpoints
 from .errors import PoseInputError
-from .render_input import layout_of, render_input, render_input_hwc, to_chw
+from .render_input import render_input, render_input_hwc, to_chw
 from .update import apply_refiner_update
 from .views import DEFAULT_VIEW_ANGLE_DEG, model_centres, stack_views, view_poses
 
@@ -66,30 +66,6 @@ class Timings:
         return {"render_s": self.render_s, "network_s": self.network_s, "total_s": self.total_s,
                 "n_renders": self.n_renders, "coarse_render_s": self.coarse_render_s,
                 "n_hypotheses": self.n_hypotheses, "render_per_hypothesis_s": self.render_per_hypothesis_s}
-
-
-def check_checkpoints(coarse: PoseCheckpoint | None, refiner: PoseCheckpoint) -> None:
-    """Heads, crop sizes and render channels must be usable together (PoseInputError otherwise)."""
-    for ck, head, opt in ((coarse, "coarse", "--coarse"), (refiner, "refiner", "--refiner")):
-        if ck is None:
-            continue
-        if ck.head != head:
-            raise PoseInputError(f"{ck.path}: a {ck.head} checkpoint given as {opt}, expected a {head} checkpoint")
-        w, h = ck.crop_size
-        if w <= 0 or h <= 0:
-            raise PoseInputError(f"{ck.path}: crop_size {ck.crop_size}, expected positive (width, height)")
-        net_c = int(getattr(ck.network, "render_channels", ck.render_channels))
-        tc = ck.train_config.get("render_channels", net_c)
-        if net_c != ck.render_channels or int(tc) != net_c:
-            raise PoseInputError(f"{ck.path}: render_channels inconsistent (network {net_c}, "
-                                 f"checkpoint {ck.render_channels}, training config {tc})")
-        try:
-            layout = layout_of(net_c)
-        except ValueError as exc:
-            raise PoseInputError(f"{ck.path}: {exc}") from None
-        if ck.train_config.get("render_input", layout) != layout:
-            raise PoseInputError(f"{ck.path}: training config says render_input {ck.train_config['render_input']!r}, "
-                                 f"its network sees {layout} ({net_c} channels)")
 
 
 class PoseEstimator:
