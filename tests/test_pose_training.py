@@ -352,7 +352,8 @@ def test_cli_noise_ramp_is_saved_and_fixed_on_resume(data, tmp_path, capsys):
     ("warmup_steps", -5, "--warmup-steps -5"), ("rotation_weight", float("inf"), "--rotation-weight inf"),
     ("xy_output_scale", float("nan"), "--xy-output-scale nan"), ("depth_noise", float("nan"), "depth_noise nan"),
     ("rot_noise_deg", -1.0, "rot_noise_deg -1.0"), ("threads", -1, "--threads -1"),
-    ("checkpoint_every", -5, "--checkpoint-every -5"), ("seed", -1, "--seed -1")])
+    ("checkpoint_every", -5, "--checkpoint-every -5"), ("seed", -1, "--seed -1"),
+    ("weight_decay", -1.0, "--weight-decay -1.0"), ("weight_decay", float("inf"), "--weight-decay inf")])
 def test_non_finite_or_negative_settings_are_refused(field, value, message):
     """float('nan') and float('inf') come through argparse; each would train a network of NaNs."""
     from nerfpose.pose.errors import PoseInputError
@@ -379,3 +380,43 @@ def test_resume_can_add_a_decay_step_after_its_checkpoint(data, tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "at step 4" in err and "only steps from 4 on" in err, err
     assert read_pose_payload(split)["step"] == 4  # nothing written
+
+
+def test_weight_decay_shrinks_conv_and_linear_weights_only(data):
+    """One step from the same weights and batch: AdamW's decoupled decay is w0 * lr * wd on every
+    weight of dimension >= 2 and nothing on biases and BatchNorm; the Adam part is the same."""
+    root, samples, renderers = data
+    lr, wd = 1e-3, 0.5
+    runs = {}
+    for decay in (0.0, wd):
+        trainer = PoseTrainer(_config(root, stage="refiner", lr=lr, seed=5, weight_decay=decay), samples, renderers)
+        w0 = {k: v.detach().clone() for k, v in trainer.network.named_parameters()}
+        trainer.train_step()
+        runs[decay] = trainer
+    assert isinstance(runs[0.0].optimizer, torch.optim.Adam) and isinstance(runs[wd].optimizer, torch.optim.AdamW)
+    plain, decayed = dict(runs[0.0].network.named_parameters()), dict(runs[wd].network.named_parameters())
+    shrunk = 0
+    for name, p in plain.items():
+        if p.ndim >= 2:
+            assert torch.allclose(decayed[name], p - lr * wd * w0[name], atol=1e-6, rtol=0), name
+            shrunk += int(w0[name].abs().max() > 0)
+        else:
+            assert torch.allclose(decayed[name], p, atol=1e-7, rtol=0), name
+    assert shrunk > 10  # the backbone's convolutions, not only a head
+
+
+def test_cli_weight_decay_is_saved_and_fixed_on_resume(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--stage", "refiner", "--renderer", "mesh", "--backbone",
+              "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet", "--out", str(tmp_path / "r")]
+    assert main(common + ["--weight-decay", "0.05", "--steps", "1"]) == 0
+    assert read_pose_payload(tmp_path / "r")["train_config"]["weight_decay"] == 0.05
+    capsys.readouterr()
+    assert main(common + ["--resume", "--weight-decay", "0.1", "--steps", "2"]) == 2
+    assert "--weight-decay 0.1 (the run's: 0.05)" in capsys.readouterr().err
+    assert main(common + ["--resume", "--steps", "2"]) == 0
+    payload = read_pose_payload(tmp_path / "r")
+    assert payload["step"] == 2 and len(payload["optimizer"]["param_groups"]) == 2
+    old = TrainConfig().to_dict()
+    del old["weight_decay"]  # a run written before the option existed: plain Adam
+    assert TrainConfig.from_dict(old).weight_decay == 0.0

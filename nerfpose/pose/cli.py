@@ -68,6 +68,9 @@ def add_train_parser(verbs) -> None:
                    help="multiply the learning rate by --lr-decay from each of these steps on (default: none). "
                    "With --resume, steps from the checkpoint's on may be added or changed")
     p.add_argument("--lr-decay", type=float, default=None, help="factor at each --lr-decay-steps step (default 0.1)")
+    p.add_argument("--weight-decay", type=float, default=None,
+                   help="AdamW's decoupled weight decay of the conv and linear weights, not biases or BatchNorm "
+                   "(default 0: plain Adam)")
     p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     p.add_argument("--device", default=None, help="auto | cpu | cuda[:N] (default auto)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -121,7 +124,8 @@ def _error(msg: str) -> int:
 # --device, --threads and the lr decay steps may change on resume.
 _RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "lr", "seed", "warmup_steps",
                                              "checkpoint_every", "source", "synthetic_fraction", "loss_scale",
-                                             "rotation_weight", "xy_output_scale", "render_input", "render_views")},
+                                             "rotation_weight", "xy_output_scale", "render_input", "render_views",
+                                             "weight_decay")},
                  "noise_ramp": "noise_ramp_steps", "noise_ramp_start": "noise_ramp_start",
                  "crop": "crop_size", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
 
@@ -156,6 +160,7 @@ def train_config_from_args(args):
     overrides = {"backbone": args.backbone, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
                  "lr_decay_steps": args.lr_decay_steps, "lr_decay": args.lr_decay,
+                 "weight_decay": args.weight_decay,
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
                  "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,

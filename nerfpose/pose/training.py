@@ -21,7 +21,8 @@ images (``augment``), and:
   network sees what it sees at inference. Loss: binary cross-entropy.
 
 Adam, lr 1e-4 with a linear warm-up over ``warmup_steps``, times ``lr_decay`` from each step of
-``lr_decay_steps`` on (none by default; pose README: a lower learning rate after a plateau).
+``lr_decay_steps`` on (none by default; pose README: a lower learning rate after a plateau);
+``weight_decay`` > 0 makes it AdamW, decaying the conv and linear weights only.
 Renders of one object in a batch go to its renderer in one ``render_batch`` call. A render cache
 keyed by (object, pose, crop camera) serves repeated coarse negatives (the same sample,
 hypothesis and box give the same render every epoch); refiner inputs are freshly perturbed
@@ -93,6 +94,8 @@ class TrainConfig:
     warmup_steps: int = 100                     # linear warm-up from lr / warmup_steps to lr
     lr_decay_steps: list[int] = field(default_factory=list)  # lr times lr_decay from each of these steps
     lr_decay: float = 0.1                       # (CosyPose's step decay); no steps: a constant lr
+    weight_decay: float = 0.0                   # > 0: AdamW's decoupled decay of the conv and linear weights
+                                                # (not biases or BatchNorm); 0: plain Adam, as every run before it
     steps: int | None = 1000
     minutes: float | None = None                # wall-clock budget instead of (or as well as) steps
     seed: int = 0
@@ -195,6 +198,8 @@ class TrainConfig:
                                  "expected increasing step numbers >= 1")
         if not 0.0 < self.lr_decay <= 1.0:
             raise PoseInputError(f"--lr-decay {self.lr_decay}: expected a factor in (0, 1]")
+        if not 0.0 <= self.weight_decay < math.inf:
+            raise PoseInputError(f"--weight-decay {self.weight_decay}: expected a finite number >= 0 (0: none)")
         if not self.augment and self.augmentation.is_strong:
             raise PoseInputError("--strong-augment with --no-augment: choose one")
         if self.n_hypotheses < 2:
@@ -231,6 +236,19 @@ def euler_xyz_matrices(angles_rad: np.ndarray) -> np.ndarray:
     Rz = np.stack([np.cos(c), -np.sin(c), zero, np.sin(c), np.cos(c), zero, zero, zero, one], -1).reshape(-1, 3, 3)
     # 'sxyz' static axes: x first, then y, then z -> R = Rz Ry Rx
     return Rz @ Ry @ Rx
+
+
+def make_optimizer(network: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """Adam at ``cfg.lr``; with ``cfg.weight_decay`` > 0, AdamW whose decay (times the scheduled
+    lr, as torch applies it) shrinks only the weights of dimension >= 2: biases and BatchNorm's
+    scales and shifts are left alone, as is usual for ResNets, since decaying them only fights
+    the normalisation."""
+    if cfg.weight_decay == 0:
+        return torch.optim.Adam(network.parameters(), lr=cfg.lr)
+    params = [p for p in network.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in params if p.ndim >= 2], "weight_decay": cfg.weight_decay},
+              {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=cfg.lr)
 
 
 def scheduled_lr(cfg: TrainConfig, step: int) -> float:
@@ -388,7 +406,7 @@ class PoseTrainer:
         cfg.render_input, cfg.stem_pool = layout_of(self.network.render_channels), self.network.stem_pool
         cfg.render_views = self.network.render_views
         self.init_from = init_from
-        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=cfg.lr)
+        self.optimizer = make_optimizer(self.network, cfg)
         self.rng = np.random.default_rng(cfg.seed)
         self.aug_gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.step = 0
