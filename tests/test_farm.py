@@ -60,6 +60,24 @@ def _children(pid: int) -> list[int]:
     return [int(p) for p in out]
 
 
+def _descendants(pid: int) -> list[int]:
+    """Children, grandchildren...: a job may be forked from a fork server the build started."""
+    found, todo = [], _children(pid)
+    while todo:
+        p = todo.pop()
+        found.append(p)
+        todo += _children(p)
+    return found
+
+
+def _signal_all(pids: list[int], sig: int) -> None:
+    for p in pids:
+        try:
+            os.kill(p, sig)
+        except ProcessLookupError:
+            pass
+
+
 def test_kill_resume_lock_and_verify(tmp_path):
     manifest = farm_manifest(tmp_path, views_az=10)  # 120 views per job: long enough to kill mid-render
     out = tmp_path / "out"
@@ -69,12 +87,17 @@ def test_kill_resume_lock_and_verify(tmp_path):
     work = out / ".work"
     _wait_for(lambda: done_marker.is_file() and any(work.glob("capture__obj_000002-*/captures/obj_000002/images/*.png")),
               what="job 1 done and job 2 rendering")
+    # Freeze job 2 mid-render: the lock check below takes seconds, in which a fast machine would
+    # otherwise finish the job, and the kill would no longer be mid-render. (The build commits a
+    # job's folder itself, so a frozen job cannot complete.)
+    job_procs = _descendants(first.pid)
+    _signal_all(job_procs, signal.SIGSTOP)
     # a second build into the same folder refuses while the first one runs
     second = cli("dataset", "build", str(manifest), "--out", str(out), "--quiet")
     assert second.returncode == 3 and "another build is writing here" in second.stderr and str(first.pid) in second.stderr
-    job_procs = _children(first.pid)
     first.send_signal(signal.SIGKILL)
     first.wait()
+    _signal_all(job_procs, signal.SIGCONT)
     for pid in job_procs:  # the job process dies with its build (no orphan keeps rendering)
         _wait_for(lambda: not _alive(pid), timeout=10, what=f"job process {pid} to die")
     assert not (out / "captures" / "obj_000002").exists()
