@@ -6,7 +6,7 @@ shaders: glass, metal, ...):
 (a) the refiner alone, from ground truth perturbed as in training (MegaPose's noise: 15 deg
     std per Euler axis, 1 cm std in x and y, 5 % std depth ratio): median rotation error
     (degrees, minimum over the object's symmetries) and translation error (cm) after 0, 1, 2
-    and 3 iterations, with a 95 % bootstrap interval of the last medians (instances resampled:
+    and 3 iterations (``--iterations N``: 0 to N, to see where the refiner converges), with a 95 % bootstrap interval of the last medians (instances resampled:
     on 30 test scenes it is several degrees wide, wider than most differences between refiners);
 (b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3; with ``--pose-hypotheses K``
     the K best refined and scored again by the coarse network) on the held-out ``test``
@@ -210,7 +210,8 @@ def markdown(res: dict) -> str:
         L += [f"Note: split `{res['split']}` is not held out: networks trained here (or by default) saw these images.", ""]
     if res.get("scenes"):
         L += [f"Part (a) on scenes {' '.join(map(str, res['scenes']))} of the split only.", ""]
-    L += ["### (a) Refiner alone from perturbed ground truth: median error after 0 / 1 / 2 / 3 iterations", "",
+    steps = " / ".join(str(i) for i in range(res.get("iterations", 3) + 1))
+    L += [f"### (a) Refiner alone from perturbed ground truth: median error after {steps} iterations", "",
           "The interval is the 95 % bootstrap interval of the last median, the instances (not the draws) resampled.", "",
           "| Renderer | Material | n (instances) | rotation (deg) | its interval | translation (cm) | its interval "
           "| its depth part, abs(dz) (cm) |",
@@ -275,6 +276,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pose-hypotheses", type=int, default=1, metavar="K",
                     help="(b): refine the K best coarse hypotheses, keep the best rescored (default 1)")
     ap.add_argument("--draws", type=int, default=2, help="perturbations per object for (a)")
+    ap.add_argument("--iterations", type=int, default=3,
+                    help="(a): refiner iterations (default 3, the acceptance's; more shows where it converges)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
     ap.add_argument("--device", default="cpu")
@@ -285,6 +288,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     torch.set_num_threads(args.threads)
+    if args.iterations < 1:
+        print(f"benchmarks/pose.py: --iterations {args.iterations}: expected at least 1", file=sys.stderr)
+        return 2
     if not (Path(args.dataset) / "dataset.json").is_file():
         print(f"benchmarks/pose.py: {args.dataset}/dataset.json not found (build the dataset first: make dataset)", file=sys.stderr)
         return 2
@@ -328,6 +334,7 @@ def main(argv=None) -> int:
     res = {"dataset": args.dataset, "split": split, "scenes": args.scenes, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": " + ".join(refiner), "nerf_refiner": " + ".join(nerf_refiner),
            "families": {str(k): v for k, v in families.items()}, "parts": sorted(parts), "pose_hypotheses": args.pose_hypotheses,
+           "iterations": args.iterations,
            "training": [training_cost(c) for c in dict.fromkeys((coarse, *refiner, *nerf_refiner)) if c],
            "renderers": {}}
     inputs = load_inputs(args.dataset, split)
@@ -348,7 +355,8 @@ def main(argv=None) -> int:
         ck_r = load_refiners(refiner_r, args.device)
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
         scene_ids = None if args.scenes is None else set(args.scenes)
-        rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, scene_ids=scene_ids)}
+        rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, args.iterations,
+                                                scene_ids=scene_ids)}
               if "a" in parts else {})
         if "b" in parts:
             rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device,
