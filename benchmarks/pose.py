@@ -6,8 +6,9 @@ shaders: glass, metal, ...):
 (a) the refiner alone, from ground truth perturbed as in training (MegaPose's noise: 15 deg
     std per Euler axis, 1 cm std in x and y, 5 % std depth ratio): median rotation error
     (degrees, minimum over the object's symmetries) and translation error (cm) after 0, 1, 2
-    and 3 iterations (``--iterations N``: 0 to N, to see where the refiner converges), with a 95 % bootstrap interval of the last medians (instances resampled:
-    on 30 test scenes it is several degrees wide, wider than most differences between refiners);
+    and 3 iterations (``--iterations N``: 0 to N, to see where the refiner converges), with a
+    95 % bootstrap interval of the last medians (instances resampled: on 30 test scenes it is
+    several degrees wide, wider than most differences between refiners);
 (b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3; with ``--pose-hypotheses K``
     the K best refined and scored again by the coarse network) on the held-out ``test``
     split when the dataset has one (else ``train_pbr``, said so in the output) with
