@@ -112,15 +112,40 @@ def training_cost(ckpt_path: str | Path) -> dict:
 # -- (a) refiner alone ------------------------------------------------------------------------
 
 
-def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, float, float]:
-    """(rotation error deg, translation error cm, its depth part |dz| cm), the symmetry that best
-    matches the rotation."""
+def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, float, float, float]:
+    """(rotation error deg, translation error cm, its depth part |dz| cm, dz cm signed: + is too
+    far), against the symmetric copy of the ground truth nearest in rotation."""
     G = T_gt[None] @ syms                      # equivalent ground-truth poses
     cos = (np.einsum("ij,sij->s", T[:3, :3], G[:, :3, :3]) - 1.0) / 2.0
     ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     s = int(np.argmin(ang))
     d = T[:3, 3] - G[s, :3, 3]
-    return float(ang[s]), float(100.0 * np.linalg.norm(d)), float(100.0 * abs(d[2]))
+    return float(ang[s]), float(100.0 * np.linalg.norm(d)), float(100.0 * abs(d[2])), float(100.0 * d[2])
+
+
+def fixed_point_split(draws: list[dict], iteration: int = -1) -> dict[str, dict]:
+    """Per object, how much of the final signed depth error is the image's and how much the draw's.
+
+    ``draws`` are ``refiner_alone``'s per-draw rows. For each instance (scene, image, object) the
+    mean of its draws' signed dz after ``iteration`` is the image's offset, where the refiner ends
+    whatever the start; the rest is the draw's scatter about it. Returns, per object id (str):
+    ``image_offset_cm`` (median |offset|), ``draw_scatter_cm`` (median |dz - offset|) and
+    ``image_share`` (the offsets' share of the dz variance, 0-1; 1: every draw of an image ends at
+    the same depth, so more iterations or other starts cannot change it)."""
+    by_inst: dict[tuple, list[float]] = {}
+    for r in draws:
+        by_inst.setdefault((r["obj_id"], r["scene_id"], r["im_id"]), []).append(r["errors"][iteration][3])
+    out: dict[str, dict] = {}
+    for obj in sorted({k[0] for k in by_inst}):
+        groups = [np.asarray(v) for k, v in by_inst.items() if k[0] == obj]
+        offsets = np.concatenate([np.full(len(g), g.mean()) for g in groups])
+        dz = np.concatenate(groups)
+        total = float(np.var(dz))
+        out[str(obj)] = {"instances": len(groups), "draws": int(dz.size),
+                         "image_offset_cm": round(float(np.median(np.abs([g.mean() for g in groups]))), 3),
+                         "draw_scatter_cm": round(float(np.median(np.abs(dz - offsets))), 3),
+                         "image_share": round(float(np.var(offsets) / total), 3) if total > 0 else 1.0}
+    return out
 
 
 def _medians(e: list, draws: int, resamples: int = 2000, seed: int = 0) -> dict:
@@ -140,8 +165,11 @@ def _medians(e: list, draws: int, resamples: int = 2000, seed: int = 0) -> dict:
 
 
 def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], syms: dict[int, np.ndarray],
-                  draws: int, seed: int, iterations: int = 3, scene_ids: set[int] | None = None) -> dict:
-    """Medians per material family, and per object under ``"per_object"`` (same draws)."""
+                  draws: int, seed: int, iterations: int = 3, scene_ids: set[int] | None = None,
+                  per_draw: list | None = None) -> dict:
+    """Medians per material family, and per object under ``"per_object"`` (same draws). A list
+    given as ``per_draw`` receives one row per draw: the instance and its ``_errors`` after
+    each iteration."""
     from PIL import Image
 
     rng = np.random.default_rng(seed)
@@ -160,6 +188,12 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
                 estimator.refine(rgb, rec.K, g.obj_id, T0, iterations=iterations, trace=trace)
                 trace = [T0] + trace + [trace[-1] if trace else T0] * (iterations - len(trace))
                 row = [_errors(T, g.T_cam_obj, syms[g.obj_id]) for T in trace]
+                if per_draw is not None:
+                    per_draw.append({"scene_id": sid, "im_id": iid, "obj_id": g.obj_id,
+                                     "visib_fract": round(float(g.visib_fract), 4),
+                                     "depth_cm": round(100.0 * float(g.T_cam_obj[2, 3]), 3),
+                                     "errors": [[round(v, 4) for v in e] for e in row]})
+                row = [e[:3] for e in row]
                 errs.setdefault(families[g.obj_id], []).append(row)
                 per_obj.setdefault(g.obj_id, []).append(row)
     if not errs:
@@ -217,9 +251,12 @@ def markdown(res: dict) -> str:
           "| Renderer | Material | n (instances) | rotation (deg) | its interval | translation (cm) | its interval "
           "| its depth part, abs(dz) (cm) |",
           "|---|---|---|---|---|---|---|---|"]
+    fixed_points = []
     for r, rr in res["renderers"].items():
         ra = dict(rr.get("refiner_alone", {}))
         per_obj = ra.pop("per_object", {})
+        if "fixed_point" in ra:
+            fixed_points.append((r, ra.pop("fixed_point")))
         rows = list(ra.items()) + [(f"obj {o} ({res['families'].get(o, '?')})", a) for o, a in per_obj.items()]
         for fam, a in rows:
             ci = a["last_ci95"]
@@ -227,6 +264,15 @@ def markdown(res: dict) -> str:
                      f"{ci['rot_deg'][0]:.1f}-{ci['rot_deg'][1]:.1f} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} | {ci['trans_cm'][0]:.2f}-{ci['trans_cm'][1]:.2f} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['depth_cm'])} |")
+    if fixed_points:
+        L += ["", "Where each draw's depth ends (`--per-draw`): per instance, the mean signed dz of its draws after the "
+              "last iteration is the image's offset; the draws scatter about it.", "",
+              "| Renderer | object | instances | image offset, median abs (cm) | draw scatter, median abs (cm) "
+              "| offsets' share of the dz variance |", "|---|---|---|---|---|---|"]
+        for r, fp in fixed_points:
+            for o, v in fp.items():
+                L.append(f"| {r} | obj {o} ({res['families'].get(o, '?')}) | {v['instances']} | {v['image_offset_cm']:.2f} "
+                         f"| {v['draw_scatter_cm']:.2f} | {v['image_share']:.2f} |")
     k = res.get("pose_hypotheses", 1)
     L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
           ("The best coarse hypothesis refined." if k == 1 else
@@ -279,6 +325,9 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", type=int, default=2, help="perturbations per object for (a)")
     ap.add_argument("--iterations", type=int, default=3,
                     help="(a): refiner iterations (default 3, the acceptance's; more shows where it converges)")
+    ap.add_argument("--per-draw", action="store_true",
+                    help="(a): keep every draw's errors per iteration in the JSON, and split each object's final "
+                         "depth error into the image's offset and the draw's scatter (fixed_point_split)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
     ap.add_argument("--device", default="cpu")
@@ -356,9 +405,13 @@ def main(argv=None) -> int:
         ck_r = load_refiners(refiner_r, args.device)
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
         scene_ids = None if args.scenes is None else set(args.scenes)
+        draws_r: list | None = [] if args.per_draw else None
         rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, args.iterations,
-                                                scene_ids=scene_ids)}
+                                                scene_ids=scene_ids, per_draw=draws_r)}
               if "a" in parts else {})
+        if draws_r:
+            rr["refiner_alone_draws"] = draws_r
+            rr["refiner_alone"]["fixed_point"] = fixed_point_split(draws_r)
         if "b" in parts:
             rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device,
                                       args.pose_hypotheses)
