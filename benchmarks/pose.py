@@ -8,7 +8,9 @@ shaders: glass, metal, ...):
     (degrees, minimum over the object's symmetries) and translation error (cm) after 0, 1, 2
     and 3 iterations (``--iterations N``: 0 to N, to see where the refiner converges), with a
     95 % bootstrap interval of the last medians (instances resampled: on 30 test scenes it is
-    several degrees wide, wider than most differences between refiners);
+    several degrees wide, wider than most differences between refiners); ``--per-draw`` keeps
+    every draw and splits each object's final depth error into the image's offset (where the
+    refiner ends on that image from any start) and the draws' scatter about it;
 (b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3; with ``--pose-hypotheses K``
     the K best refined and scored again by the coarse network) on the held-out ``test``
     split when the dataset has one (else ``train_pbr``, said so in the output) with
