@@ -125,6 +125,24 @@ def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, f
     return float(ang[s]), float(100.0 * np.linalg.norm(d)), float(100.0 * abs(d[2])), float(100.0 * d[2])
 
 
+def _error_rotation(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> np.ndarray:
+    """(3, 3) camera-frame rotation from the nearest symmetric copy of the ground truth to ``T``:
+    R_T R_copy^T (its angle is ``_errors``' rotation error)."""
+    G = T_gt[None] @ syms
+    cos = (np.einsum("ij,sij->s", T[:3, :3], G[:, :3, :3]) - 1.0) / 2.0
+    return T[:3, :3] @ G[int(np.argmax(cos)), :3, :3].T
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _mean_rotation(Rs: list[np.ndarray]) -> np.ndarray:
+    """The rotation nearest (Frobenius) to the sum of ``Rs``: their chordal mean."""
+    U, _, Vt = np.linalg.svd(np.sum(Rs, axis=0))
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
 def fixed_point_split(draws: list[dict], iteration: int = -1) -> dict[str, dict]:
     """Per object, how much of the final signed depth error is the image's and how much the draw's.
 
@@ -133,20 +151,35 @@ def fixed_point_split(draws: list[dict], iteration: int = -1) -> dict[str, dict]
     whatever the start; the rest is the draw's scatter about it. Returns, per object id (str):
     ``image_offset_cm`` (median |offset|), ``draw_scatter_cm`` (median |dz - offset|) and
     ``image_share`` (the offsets' share of the dz variance, 0-1; 1: every draw of an image ends at
-    the same depth, so more iterations or other starts cannot change it)."""
-    by_inst: dict[tuple, list[float]] = {}
+    the same depth, so more iterations or other starts cannot change it).
+
+    Rows with the final ``rot_error`` (R_est R_gt^T, 9 numbers; ``iteration`` -1 only) split the
+    rotation error the same way: ``rot_offset_deg`` (median angle of each instance's mean error
+    rotation) and ``rot_scatter_deg`` (median angle of each draw's error rotation about it)."""
+    by_inst: dict[tuple, list[dict]] = {}
     for r in draws:
-        by_inst.setdefault((r["obj_id"], r["scene_id"], r["im_id"]), []).append(r["errors"][iteration][3])
+        by_inst.setdefault((r["obj_id"], r["scene_id"], r["im_id"]), []).append(r)
     out: dict[str, dict] = {}
     for obj in sorted({k[0] for k in by_inst}):
-        groups = [np.asarray(v) for k, v in by_inst.items() if k[0] == obj]
+        insts = [v for k, v in by_inst.items() if k[0] == obj]
+        groups = [np.asarray([r["errors"][iteration][3] for r in v]) for v in insts]
         offsets = np.concatenate([np.full(len(g), g.mean()) for g in groups])
         dz = np.concatenate(groups)
         total = float(np.var(dz))
-        out[str(obj)] = {"instances": len(groups), "draws": int(dz.size),
-                         "image_offset_cm": round(float(np.median(np.abs([g.mean() for g in groups]))), 3),
-                         "draw_scatter_cm": round(float(np.median(np.abs(dz - offsets))), 3),
-                         "image_share": round(float(np.var(offsets) / total), 3) if total > 0 else 1.0}
+        row = {"instances": len(groups), "draws": int(dz.size),
+               "image_offset_cm": round(float(np.median(np.abs([g.mean() for g in groups]))), 3),
+               "draw_scatter_cm": round(float(np.median(np.abs(dz - offsets))), 3),
+               "image_share": round(float(np.var(offsets) / total), 3) if total > 0 else 1.0}
+        if iteration in (-1, len(draws[0]["errors"]) - 1) and all("rot_error" in r for v in insts for r in v):
+            means, scatter = [], []
+            for v in insts:
+                Rs = [np.asarray(r["rot_error"], dtype=np.float64).reshape(3, 3) for r in v]
+                M = _mean_rotation(Rs)
+                means.append(_angle_deg(M))
+                scatter += [_angle_deg(R @ M.T) for R in Rs]
+            row["rot_offset_deg"] = round(float(np.median(means)), 3)
+            row["rot_scatter_deg"] = round(float(np.median(scatter)), 3)
+        out[str(obj)] = row
     return out
 
 
@@ -194,7 +227,9 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
                     per_draw.append({"scene_id": sid, "im_id": iid, "obj_id": g.obj_id,
                                      "visib_fract": round(float(g.visib_fract), 4),
                                      "depth_cm": round(100.0 * float(g.T_cam_obj[2, 3]), 3),
-                                     "errors": [[round(v, 4) for v in e] for e in row]})
+                                     "errors": [[round(v, 4) for v in e] for e in row],
+                                     "rot_error": _error_rotation(trace[-1], g.T_cam_obj, syms[g.obj_id])
+                                     .round(7).ravel().tolist()})
                 row = [e[:3] for e in row]
                 errs.setdefault(families[g.obj_id], []).append(row)
                 per_obj.setdefault(g.obj_id, []).append(row)
@@ -267,14 +302,17 @@ def markdown(res: dict) -> str:
                      f"{' / '.join(f'{v:.2f}' for v in a['trans_cm'])} | {ci['trans_cm'][0]:.2f}-{ci['trans_cm'][1]:.2f} | "
                      f"{' / '.join(f'{v:.2f}' for v in a['depth_cm'])} |")
     if fixed_points:
-        L += ["", "Where each draw's depth ends (`--per-draw`): per instance, the mean signed dz of its draws after the "
-              "last iteration is the image's offset; the draws scatter about it.", "",
+        L += ["", "Where each draw ends (`--per-draw`): per instance, the mean signed dz of its draws after the "
+              "last iteration (and the mean of their error rotations) is the image's offset; the draws scatter "
+              "about it.", "",
               "| Renderer | object | instances | image offset, median abs (cm) | draw scatter, median abs (cm) "
-              "| offsets' share of the dz variance |", "|---|---|---|---|---|---|"]
+              "| offsets' share of the dz variance | rotation: image offset (deg) | draw scatter (deg) |",
+              "|---|---|---|---|---|---|---|---|"]
         for r, fp in fixed_points:
             for o, v in fp.items():
+                rot = (f"{v['rot_offset_deg']:.1f} | {v['rot_scatter_deg']:.1f}" if "rot_offset_deg" in v else "- | -")
                 L.append(f"| {r} | obj {o} ({res['families'].get(o, '?')}) | {v['instances']} | {v['image_offset_cm']:.2f} "
-                         f"| {v['draw_scatter_cm']:.2f} | {v['image_share']:.2f} |")
+                         f"| {v['draw_scatter_cm']:.2f} | {v['image_share']:.2f} | {rot} |")
     k = res.get("pose_hypotheses", 1)
     L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
           ("The best coarse hypothesis refined." if k == 1 else

@@ -61,3 +61,36 @@ def test_fixed_point_split_separates_each_images_offset_from_the_draws_scatter()
     # an earlier iteration is read when asked: there every draw is at +2 cm, no spread at all
     assert pose.fixed_point_split(rows, iteration=0)["1"]["image_share"] == 1.0
 
+
+
+def _about(axis: int, deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    i, j = [k for k in range(3) if k != axis]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+def test_fixed_point_split_of_the_rotation_error():
+    # image A: draws end 4 and 6 deg about z off (mean 5, each 1 from it); image B: both 2 deg about x
+    rows = []
+    for im, R in [(0, _about(2, 4.0)), (0, _about(2, 6.0)), (1, _about(0, -2.0)), (1, _about(0, -2.0))]:
+        rows.append({**_row(1, 0, im, 0.0), "rot_error": R.ravel().tolist()})
+    fp = pose.fixed_point_split(rows)["1"]
+    assert fp["rot_offset_deg"] == pytest.approx(3.5, abs=1e-3)   # median of 5 and 2
+    assert fp["rot_scatter_deg"] == pytest.approx(0.5, abs=1e-3)   # median of 1, 1, 0, 0
+    # rows without it (an older JSON) give the depth split alone
+    assert "rot_offset_deg" not in pose.fixed_point_split([_row(1, 0, 0, 0.1)])["1"]
+
+
+def test_error_rotation_is_taken_at_the_nearest_symmetric_copy():
+    T_gt = np.eye(4)
+    T_gt[:3, :3] = _about(1, 30.0)
+    T_gt[2, 3] = 0.3
+    S = np.eye(4)
+    S[:3, :3] = _about(2, 180.0)             # a half turn about the model's z axis
+    T = T_gt @ S
+    T[:3, :3] = _about(0, 3.0) @ T[:3, :3]   # 3 deg off that copy, about the camera's x axis
+    E = pose._error_rotation(T, T_gt, np.stack([np.eye(4), S]))
+    np.testing.assert_allclose(E, _about(0, 3.0), atol=1e-9)
+    assert pose._angle_deg(E) == pytest.approx(pose._errors(T, T_gt, np.stack([np.eye(4), S]))[0])
