@@ -114,23 +114,28 @@ def training_cost(ckpt_path: str | Path) -> dict:
 # -- (a) refiner alone ------------------------------------------------------------------------
 
 
-def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, float, float, float]:
-    """(rotation error deg, translation error cm, its depth part |dz| cm, dz cm signed: + is too
-    far), against the symmetric copy of the ground truth nearest in rotation."""
+def _nearest_copy(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, np.ndarray]:
+    """(rotation error deg, that copy (4, 4)): the symmetric copy of the ground truth nearest to
+    ``T`` in rotation."""
     G = T_gt[None] @ syms                      # equivalent ground-truth poses
     cos = (np.einsum("ij,sij->s", T[:3, :3], G[:, :3, :3]) - 1.0) / 2.0
     ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     s = int(np.argmin(ang))
-    d = T[:3, 3] - G[s, :3, 3]
-    return float(ang[s]), float(100.0 * np.linalg.norm(d)), float(100.0 * abs(d[2])), float(100.0 * d[2])
+    return float(ang[s]), G[s]
+
+
+def _errors(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[float, float, float, float]:
+    """(rotation error deg, translation error cm, its depth part |dz| cm, dz cm signed: + is too
+    far), against the symmetric copy of the ground truth nearest in rotation."""
+    ang, G = _nearest_copy(T, T_gt, syms)
+    d = T[:3, 3] - G[:3, 3]
+    return ang, float(100.0 * np.linalg.norm(d)), float(100.0 * abs(d[2])), float(100.0 * d[2])
 
 
 def _error_rotation(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> np.ndarray:
     """(3, 3) camera-frame rotation from the nearest symmetric copy of the ground truth to ``T``:
     R_T R_copy^T (its angle is ``_errors``' rotation error)."""
-    G = T_gt[None] @ syms
-    cos = (np.einsum("ij,sij->s", T[:3, :3], G[:, :3, :3]) - 1.0) / 2.0
-    return T[:3, :3] @ G[int(np.argmax(cos)), :3, :3].T
+    return T[:3, :3] @ _nearest_copy(T, T_gt, syms)[1][:3, :3].T
 
 
 def _angle_deg(R: np.ndarray) -> float:

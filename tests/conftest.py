@@ -17,6 +17,16 @@ import trimesh
 import yaml
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def load_benchmark(name: str):
+    """benchmarks/<name>.py as a module (the benchmarks are scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 SMOKE = REPO / "manifests" / "smoke.yaml"
 
 # Seconds of work of the slow test files (pytest --durations=0 on the 2-core machine, rounded). With

@@ -3,22 +3,12 @@ final depth error into each image's offset and each draw's scatter. Pure numbers
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 
-from conftest import REPO
+from conftest import load_benchmark
 
-
-def _benchmark(name: str):
-    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-pose = _benchmark("pose")
+pose = load_benchmark("pose")
 
 
 def _row(obj, scene, im, dz_final):

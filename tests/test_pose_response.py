@@ -4,26 +4,17 @@ correction. Pure geometry, no renderer and no network."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import REPO
+from conftest import load_benchmark
 from nerfpose.pose.samples import symmetry_matrices
 
 
-def _benchmark(name: str):
-    """benchmarks/<name>.py as a module (the benchmarks are scripts, not a package)."""
-    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-pose_response = _benchmark("pose_response")
+pose_response = load_benchmark("pose_response")
 
 AMOUNTS = {"depth": pose_response.DEPTH_RATIOS, "x": pose_response.SHIFTS_M, "y": pose_response.SHIFTS_M}
 
@@ -83,7 +74,7 @@ def test_a_turn_about_a_body_of_revolution_axis_needs_nothing():
 def test_depth_only_refiner_keeps_a_loadable_run_per_milestone(smoke_build, tmp_path):
     """benchmarks/pose_depth_only.py trains a real refiner with only the depth perturbed and keeps
     a copy at each milestone that the pose stage loads as a refiner checkpoint."""
-    depth_only = _benchmark("pose_depth_only")
+    depth_only = load_benchmark("pose_depth_only")
     from nerfpose.pose.checkpoint import load_pose_checkpoint
 
     assert depth_only.main(["--dataset", str(smoke_build), "--crop", "32", "24", "--out", str(tmp_path / "run"),
@@ -98,7 +89,7 @@ def test_depth_only_refiner_keeps_a_loadable_run_per_milestone(smoke_build, tmp_
 def test_a_refiner_started_from_another_and_its_depth_measured_under_jitter(smoke_build, tmp_path):
     """pose_depth_only.py with --init and rotation/xy noise fine-tunes a real refiner; pose_response.py
     measures that run's depth row alone with the rest of the pose jittered (two draws per ratio)."""
-    depth_only = _benchmark("pose_depth_only")
+    depth_only = load_benchmark("pose_depth_only")
     from nerfpose.pose.checkpoint import load_pose_checkpoint
 
     common = ["--dataset", str(smoke_build), "--crop", "32", "24", "--milestones", "1"]
@@ -123,7 +114,7 @@ def test_a_refiner_started_from_another_and_its_depth_measured_under_jitter(smok
 def test_depth_only_resume_continues_exactly_and_obj_ids_restrict_the_samples(smoke_build, tmp_path):
     """pose_depth_only.py --resume continues RUN/live to the later milestones with the weights an
     uninterrupted run reaches; --obj-ids trains on those objects' instances alone."""
-    depth_only = _benchmark("pose_depth_only")
+    depth_only = load_benchmark("pose_depth_only")
     from nerfpose.pose.checkpoint import load_pose_checkpoint
 
     common = ["--dataset", str(smoke_build), "--crop", "32", "24", "--obj-ids", "1"]
