@@ -9,8 +9,8 @@ shaders: glass, metal, ...):
     and 3 iterations (``--iterations N``: 0 to N, to see where the refiner converges), with a
     95 % bootstrap interval of the last medians (instances resampled: on 30 test scenes it is
     several degrees wide, wider than most differences between refiners); ``--per-draw`` keeps
-    every draw and splits each object's final depth error into the image's offset (where the
-    refiner ends on that image from any start) and the draws' scatter about it;
+    every draw and splits each object's final depth and rotation errors into the image's offset
+    (where the refiner ends on that image from any start) and the draws' scatter about it;
 (b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3; with ``--pose-hypotheses K``
     the K best refined and scored again by the coarse network) on the held-out ``test``
     split when the dataset has one (else ``train_pbr``, said so in the output) with
@@ -372,7 +372,8 @@ def main(argv=None) -> int:
                     help="(a): refiner iterations (default 3, the acceptance's; more shows where it converges)")
     ap.add_argument("--per-draw", action="store_true",
                     help="(a): keep every draw's errors per iteration in the JSON, and split each object's final "
-                         "depth error into the image's offset and the draw's scatter (fixed_point_split)")
+                         "depth and rotation errors into the image's offset and the draws' scatter "
+                         "(fixed_point_split)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
     ap.add_argument("--device", default="cpu")
