@@ -45,13 +45,14 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from nerfpose.data.index import DatasetIndex  # noqa: E402
+from nerfpose.eval.errors import re as rotation_error_deg  # noqa: E402
 from nerfpose.eval.report import run_eval  # noqa: E402
 from nerfpose.formats.bop_read import read_model_points, read_models_info  # noqa: E402
 from nerfpose.pose.checkpoint import load_pose_checkpoint, resolve_device  # noqa: E402
 from nerfpose.pose.detections import load_inputs  # noqa: E402
 from nerfpose.pose.ensemble import load_refiners  # noqa: E402
 from nerfpose.pose.errors import PoseInputError  # noqa: E402
-from nerfpose.pose.hypotheses import N_COARSE_ROTATIONS  # noqa: E402
+from nerfpose.pose.hypotheses import N_COARSE_ROTATIONS, rotation_angles_deg  # noqa: E402
 from nerfpose.pose.estimation import PoseEstimator, estimate_dataset  # noqa: E402
 from nerfpose.pose.render_input import layout_of  # noqa: E402
 from nerfpose.pose.renderers import load_renderers  # noqa: E402
@@ -118,8 +119,7 @@ def _nearest_copy(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> tuple[fl
     """(rotation error deg, that copy (4, 4)): the symmetric copy of the ground truth nearest to
     ``T`` in rotation."""
     G = T_gt[None] @ syms                      # equivalent ground-truth poses
-    cos = (np.einsum("ij,sij->s", T[:3, :3], G[:, :3, :3]) - 1.0) / 2.0
-    ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    ang = rotation_angles_deg(T[None, :3, :3], G[:, :3, :3])[0]
     s = int(np.argmin(ang))
     return float(ang[s]), G[s]
 
@@ -139,7 +139,8 @@ def _error_rotation(T: np.ndarray, T_gt: np.ndarray, syms: np.ndarray) -> np.nda
 
 
 def _angle_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+    """Angle of the rotation ``R``, degrees (BOP's rotation error against the identity)."""
+    return rotation_error_deg(R, np.eye(3))
 
 
 def _mean_rotation(Rs: list[np.ndarray]) -> np.ndarray:

@@ -27,6 +27,8 @@ def load_benchmark(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
 SMOKE = REPO / "manifests" / "smoke.yaml"
 
 # Seconds of work of the slow test files (pytest --durations=0 on the 2-core machine, rounded). With
