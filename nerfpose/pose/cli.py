@@ -1,7 +1,7 @@
-"""``nerfpose pose train|estimate``.
+"""``nerfpose pose train|estimate|soup``.
 
 ``add_parser(subparsers)`` registers ``pose`` on the main parser's sub-parsers; each verb has its
-own ``add_*_parser`` and run function; the work itself lives in training.py and estimation.py.
+own ``add_*_parser`` and run function; the work itself lives in training.py, estimation.py and soup.py.
 
     nerfpose pose train --dataset OUT --stage coarse|refiner --renderer mesh|nerf --out RUN
                         [--init CKPT | --resume] [--steps N | --minutes M] [--backbone B]
@@ -10,6 +10,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py and 
                         [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|balanced|metres] [--rotation-weight W]
                         [--render-input rgb|rgb+alpha|rgb+normals] [--no-stem-pool]
                         [--render-views 1|3|5] [--view-angle DEG] [--noise-ramp STEPS] [--noise-ramp-start F]
+    nerfpose pose soup --out RUN CKPT CKPT [CKPT ...]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
 unknown renderer, an existing run without --resume) is one line naming it and exit code 2, before
@@ -34,6 +35,7 @@ def add_parser(subparsers: "argparse._SubParsersAction") -> argparse.ArgumentPar
     verbs = p.add_subparsers(dest="pose_command", required=True)
     add_train_parser(verbs)
     add_estimate_parser(verbs)
+    add_soup_parser(verbs)
     return p
 
 
@@ -216,6 +218,9 @@ def prepare_training(args):
         if not ckpt.is_file():
             raise PoseInputError(f"--resume: {ckpt} does not exist (nothing to resume)")
         saved = read_pose_payload(ckpt)
+        if saved.get("optimizer") is None or "resume" not in (saved.get("extra") or {}):
+            raise PoseInputError(f"--resume: {ckpt} holds weights without a training state (a `pose soup` or a "
+                                 f"hand-made checkpoint): fine-tune it with --init {run} and another --out")
         cfg = TrainConfig.from_dict(saved["train_config"])
         if cfg.stage != args.stage:
             raise PoseInputError(f"--resume: {ckpt} is a {cfg.stage} run, --stage says {args.stage}")
@@ -386,4 +391,35 @@ def run_estimate_cli(args) -> int:
         print(f"{s['out']}: {s['n_estimates']} estimates in {s['n_images']} images ({s['renderer']} renderer, "
               f"{s['device']}); per object {m['total_s']:.3f} s (render {m['render_s']:.3f} s, "
               f"{1e3 * m['render_per_hypothesis_s']:.2f} ms per hypothesis; networks {m['network_s']:.3f} s)")
+    return 0
+
+
+# -- pose soup ----------------------------------------------------------------------------------
+
+
+def add_soup_parser(subparsers) -> None:
+    """Register ``soup`` on the ``pose`` verb's sub-parsers."""
+    p = subparsers.add_parser(
+        "soup", help="average the weights of several runs into one network (a model soup)",
+        description="Write one run folder whose network's weights are the mean of the given runs' weights "
+                    "(batch-norm statistics included). Use it for fine-tunes of one parent; it costs one "
+                    "network at estimation, where --refiner A B costs two. It has no optimiser state: "
+                    "fine-tune it with --init, not --resume.")
+    p.add_argument("members", nargs="+", metavar="CKPT", help="run folders or checkpoint.pt files (two or more; "
+                   "same network, inputs and renderer; repeat one to weight it)")
+    p.add_argument("--out", required=True, metavar="RUN", help="the run folder to write (must not hold a checkpoint)")
+    p.set_defaults(func=run_soup_cli)
+
+
+def run_soup_cli(args) -> int:
+    """``nerfpose pose soup``: 0 on success, 2 with one line naming the bad input (nothing written)."""
+    from .errors import PoseInputError
+    from .soup import write_soup
+
+    try:
+        ckpt = write_soup(args.out, args.members)
+    except PoseInputError as exc:
+        print(f"nerfpose pose soup: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    print(f"{ckpt}: the mean of {len(args.members)} networks' weights ({', '.join(args.members)})")
     return 0

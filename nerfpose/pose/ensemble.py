@@ -44,7 +44,7 @@ class RefinerEnsemble(nn.Module):
         return torch.stack([m(observed, rendered) for m in self.members]).mean(dim=0)
 
 
-def _inputs_of(ck: PoseCheckpoint) -> dict:
+def inputs_of(ck: PoseCheckpoint) -> dict:
     """What a refiner's inputs depend on: members must agree on all of it."""
     views = int(getattr(ck.network, "render_views", 1))
     return {"crop_size": tuple(ck.crop_size), "crop_scale": float(ck.crop_scale),
@@ -66,9 +66,9 @@ def combine_refiners(checkpoints: list[PoseCheckpoint]) -> PoseCheckpoint:
         check_checkpoints(None, ck)
     if len(checkpoints) == 1:
         return checkpoints[0]
-    first = _inputs_of(checkpoints[0])
+    first = inputs_of(checkpoints[0])
     for ck in checkpoints[1:]:
-        for key, value in _inputs_of(ck).items():
+        for key, value in inputs_of(ck).items():
             if value != first[key]:
                 raise PoseInputError(f"{ck.path}: {key} {value}, but the first --refiner "
                                      f"({checkpoints[0].path}) has {first[key]}: refiners used together must see the same inputs")
