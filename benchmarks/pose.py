@@ -98,6 +98,8 @@ def training_cost(ckpt_path: str | Path) -> dict:
            "render_views": int(getattr(ck.network, "render_views", 1)),
            "view_angle_deg": ck.train_config.get("view_angle_deg"),
            "batch_size": ck.train_config.get("batch_size"), "logged_steps": len(tail)}
+    if ck.extra.get("soup"):  # `pose soup`: no log of its own; its step is the largest member's
+        out["soup_of"] = [{"path": m["path"], "step": m["step"]} for m in ck.extra["soup"]]
     for k in ("seconds", "render", "network", "other"):
         vals = [float(r[k]) for r in tail if k in r]
         out[f"{k}_s_per_step"] = float(np.mean(vals)) if vals else None
@@ -346,7 +348,8 @@ def markdown(res: dict) -> str:
         arch = t['backbone'] + ("" if t.get('stem_pool', True) else ", no stem pool")
         views = t.get('render_views', 1)
         shown = t.get('render_input', 'rgb') + ("" if views == 1 else f", {views} views {t.get('view_angle_deg'):g} deg")
-        L.append(f"| {t['head']} ({t['renderer']}) | {t['steps']} | {arch} | {shown} | "
+        soup = f", the weights' mean of {len(t['soup_of'])} runs (steps: largest)" if t.get("soup_of") else ""
+        L.append(f"| {t['head']} ({t['renderer']}{soup}) | {t['steps']} | {arch} | {shown} | "
                  f"{t['crop_size'][0]}x{t['crop_size'][1]} | "
                  f"{t['batch_size']} | {f(t['seconds_s_per_step'])} | {f(t['render_s_per_step'])} | {f(t['network_s_per_step'])} |")
     return "\n".join(L) + "\n"
