@@ -108,3 +108,14 @@ def test_a_soup_cannot_be_resumed(tmp_path, capsys):
                "--out", str(tmp_path / "ab"), "--resume", "--steps", "1"])
     err = capsys.readouterr().err
     assert rc == 2 and "training state" in err and "--init" in err, err
+
+
+def test_the_benchmark_names_a_soup_and_its_members(tmp_path, capsys):
+    from conftest import load_benchmark
+
+    a, b = _member(tmp_path / "a", 1), _member(tmp_path / "b", 2)
+    assert _soup(tmp_path / "ab", a, b, capsys=capsys)[0] == 0
+    cost = load_benchmark("pose").training_cost(tmp_path / "ab")
+    assert cost["soup_of"] == [{"path": str(a), "step": 100}, {"path": str(b), "step": 200}]
+    assert cost["steps"] == 200
+    assert "soup_of" not in load_benchmark("pose").training_cost(a)
