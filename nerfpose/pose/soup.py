@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from .checkpoint import CHECKPOINT_NAME, load_pose_checkpoint, read_pose_payload, save_pose_checkpoint
+from .checkpoint import CHECKPOINT_NAME, PoseCheckpoint, load_pose_checkpoint, save_pose_checkpoint
 from .ensemble import inputs_of
 from .errors import PoseInputError
 
@@ -37,29 +37,27 @@ def average_state_dicts(states: list[dict[str, torch.Tensor]]) -> dict[str, torc
     return out
 
 
-def _check_members(paths: list[Path]) -> list[dict]:
-    """Every member's payload, refused (PoseInputError naming the file and the field) when it
-    cannot be averaged with the first."""
-    payloads = [read_pose_payload(p) for p in paths]
-    checkpoints = [load_pose_checkpoint(p, device="cpu") for p in paths]  # loads: weights fit their config
-    first, first_ck = payloads[0], checkpoints[0]
-    first_inputs = inputs_of(first_ck)
-    for path, payload, ck in zip(paths[1:], payloads[1:], checkpoints[1:]):
-        if payload["network_config"] != first["network_config"]:
-            raise PoseInputError(f"{path}: network {payload['network_config']}, but {paths[0]} has "
-                                 f"{first['network_config']}: only networks of one architecture can be averaged")
-        shapes = {k: tuple(v.shape) for k, v in payload["network"].items()}
-        first_shapes = {k: tuple(v.shape) for k, v in first["network"].items()}
-        if shapes != first_shapes:
+def _check_members(paths: list[Path]) -> list[PoseCheckpoint]:
+    """Every member loaded (its weights checked against its config), refused (PoseInputError
+    naming the file and the field) when it cannot be averaged with the first."""
+    members = [load_pose_checkpoint(p, device="cpu") for p in paths]
+    first = members[0]
+    first_inputs = inputs_of(first)
+    first_shapes = {k: tuple(v.shape) for k, v in first.network.state_dict().items()}
+    for path, ck in zip(paths[1:], members[1:]):
+        if ck.network.config != first.network.config:
+            raise PoseInputError(f"{path}: network {ck.network.config}, but {paths[0]} has "
+                                 f"{first.network.config}: only networks of one architecture can be averaged")
+        if {k: tuple(v.shape) for k, v in ck.network.state_dict().items()} != first_shapes:
             raise PoseInputError(f"{path}: its weights' names or shapes differ from those of {paths[0]}")
         for key, value in inputs_of(ck).items():
             if value != first_inputs[key]:
                 raise PoseInputError(f"{path}: {key} {value}, but {paths[0]} has {first_inputs[key]}: "
                                      "networks averaged into one must see the same inputs")
-        if ck.renderer_kind != first_ck.renderer_kind:
+        if ck.renderer_kind != first.renderer_kind:
             raise PoseInputError(f"{path}: trained on {ck.renderer_kind} renders, but {paths[0]} on "
-                                 f"{first_ck.renderer_kind} renders: average runs of one renderer")
-    return payloads
+                                 f"{first.renderer_kind} renders: average runs of one renderer")
+    return members
 
 
 def write_soup(out: str | Path, members: list[str | Path]) -> Path:
@@ -77,12 +75,11 @@ def write_soup(out: str | Path, members: list[str | Path]) -> Path:
     if (out / CHECKPOINT_NAME).exists() or (out.suffix == ".pt" and out.exists()):
         raise PoseInputError(f"--out {out}: already holds a checkpoint (choose another --out)")
     paths = [Path(m) for m in members]
-    payloads = _check_members(paths)
-    first = payloads[0]
-    network = PoseNetwork(**first["network_config"])
-    network.load_state_dict(average_state_dicts([p["network"] for p in payloads]))
-    soup = [{"path": str(path), "step": int(p.get("step", 0)), "init_from": (p.get("extra") or {}).get("init_from")}
-            for path, p in zip(paths, payloads)]
-    extra = {"dataset": (first.get("extra") or {}).get("dataset") or {}, "soup": soup}
+    checkpoints = _check_members(paths)
+    first = checkpoints[0]
+    network = PoseNetwork(**first.network.config)
+    network.load_state_dict(average_state_dicts([ck.network.state_dict() for ck in checkpoints]))
+    soup = [{"path": str(path), "step": ck.step, "init_from": ck.extra.get("init_from")}
+            for path, ck in zip(paths, checkpoints)]
     step = max(s["step"] for s in soup)
-    return save_pose_checkpoint(out, network, None, step, dict(first.get("train_config") or {}), extra)
+    return save_pose_checkpoint(out, network, None, step, dict(first.train_config), {"dataset": first.dataset, "soup": soup})
