@@ -97,6 +97,7 @@ def training_cost(ckpt_path: str | Path) -> dict:
            "render_input": layout_of(ck.render_channels), "stem_pool": ck.network.stem_pool,
            "render_views": int(getattr(ck.network, "render_views", 1)),
            "view_angle_deg": ck.train_config.get("view_angle_deg"),
+           "border_mask": bool(ck.train_config.get("border_mask", False)),
            "batch_size": ck.train_config.get("batch_size"), "logged_steps": len(tail)}
     if ck.extra.get("soup"):  # `pose soup`: no log of its own; its step is the largest member's
         out["soup_of"] = [{"path": m["path"], "step": m["step"]} for m in ck.extra["soup"]]
@@ -348,6 +349,7 @@ def markdown(res: dict) -> str:
         arch = t['backbone'] + ("" if t.get('stem_pool', True) else ", no stem pool")
         views = t.get('render_views', 1)
         shown = t.get('render_input', 'rgb') + ("" if views == 1 else f", {views} views {t.get('view_angle_deg'):g} deg")
+        shown += ", border mask" if t.get("border_mask") else ""
         soup = f", the weights' mean of {len(t['soup_of'])} runs (steps: largest)" if t.get("soup_of") else ""
         L.append(f"| {t['head']} ({t['renderer']}{soup}) | {t['steps']} | {arch} | {shown} | "
                  f"{t['crop_size'][0]}x{t['crop_size'][1]} | "

@@ -259,3 +259,44 @@ def test_two_refiners_refine_with_the_mean_of_their_updates(smoke_build, checkpo
     rc, err = _estimate(smoke_build, checkpoints, out, "--init-poses", str(tmp_path / "init.csv"),
                         "--refiner", str(plus), str(checkpoints["coarse"]), capsys=capsys)
     assert rc == 2 and "--refiner" in err and "coarse" in err and not out.exists(), err
+
+
+@pytest.mark.parametrize("border_mask", [True, False])
+def test_a_border_masked_refiner_sees_the_render_blanked_beyond_the_image(smoke_build, tmp_path, border_mask):
+    """Estimation feeds a refiner trained with --border-mask what training fed it: at a pose
+    whose object straddles the image's left edge, the render is zero where the crop leaves the
+    image; a refiner trained without it sees the whole render there."""
+    from PIL import Image
+
+    from nerfpose.formats.bop_read import read_model_points
+    from nerfpose.pose.checkpoint import load_pose_checkpoint
+    from nerfpose.pose.crops import crop_cameras, image_coverage, project_boxes
+    from nerfpose.pose.detections import load_inputs
+    from nerfpose.pose.estimation import PoseEstimator, Timings
+    from nerfpose.pose.renderers import load_renderers
+
+    cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow", "border_mask": border_mask}
+    torch.manual_seed(0)
+    refiner = load_pose_checkpoint(save_pose_checkpoint(tmp_path / "r", PoseNetwork("refiner", backbone="narrow"),
+                                                        None, 0, cfg), "cpu", head="refiner")
+    inputs = load_inputs(str(smoke_build), SPLIT)
+    (key, rec), = [(k, r) for k, r in sorted(inputs.images.items()) if r.gt][:1]
+    g = rec.gt[0]
+    points = {g.obj_id: read_model_points(str(smoke_build), g.obj_id)}
+    est = PoseEstimator(None, refiner, load_renderers(str(smoke_build), "mesh", [g.obj_id]), iterations=1, points=points)
+    T = g.T_cam_obj.copy()
+    T[0, 3] = -rec.K[0, 2] * T[2, 3] / rec.K[0, 0]  # the origin projects onto u = 0
+    captured = []
+    hook = refiner.network.register_forward_hook(lambda module, inputs_, output: captured.append(inputs_))
+    try:
+        est.refine(np.asarray(Image.open(rec.rgb_path).convert("RGB")), rec.K, g.obj_id, T)
+    finally:
+        hook.remove()
+    _, rendered = captured[0]
+    K_crop = crop_cameras(rec.K, project_boxes(rec.K, T[None], points[g.obj_id]), *CROP, 1.4)
+    whole = est._refiner_input(g.obj_id, K_crop, T[None], Timings())
+    H, W = np.asarray(Image.open(rec.rgb_path)).shape[:2]
+    cover = image_coverage(rec.K[None], K_crop, *CROP, (W, H))
+    beyond = (cover == 0).expand_as(whole)
+    assert beyond.any() and whole[beyond].abs().sum() > 0  # the render reaches beyond the border
+    torch.testing.assert_close(rendered, whole * cover if border_mask else whole, rtol=0, atol=0)

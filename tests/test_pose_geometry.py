@@ -15,7 +15,7 @@ from conftest import iou, raycast
 from nerfpose.assets.meshio import models_info_entry
 from nerfpose.assets.procedural import make_procedural
 from nerfpose.eval.symmetries import continuous_step_count
-from nerfpose.pose.crops import crop_cameras, crop_images, crop_windows, project_boxes
+from nerfpose.pose.crops import crop_cameras, crop_images, crop_windows, image_coverage, project_boxes
 from nerfpose.pose.hypotheses import coarse_rotations, cube_viewpoints, initial_poses, top_distinct
 from nerfpose.pose.losses import pad_symmetries, refiner_loss, symmetric_point_distance, symmetric_truths, symmetry_stack
 from nerfpose.pose.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
@@ -187,6 +187,35 @@ def test_crop_images_equals_the_analytic_resampling_of_a_linear_image():
             # crop pixel centre -> original image point, through the crop camera
             uv = np.stack([i, j, np.ones_like(i)], -1) @ np.linalg.inv(Kc[b] @ np.linalg.inv(K)).T
             assert np.abs(crops[b] - f(uv[..., 0], uv[..., 1])).max() < 1e-4
+
+
+def test_image_coverage_is_one_inside_the_image_zero_beyond_it_and_the_observed_crops_rule():
+    """The border mask of the refiner's render: exactly where ``crop_images`` takes image pixels
+    (a ones image cropped alike), 1 at crop pixels whose centre maps well inside the image and 0
+    at those that map beyond the half pixel roi_align repeats at the edge."""
+    rng = np.random.default_rng(11)
+    W, H, width, height = 80, 60, 48, 36
+    K = np.array([[70.0, 0, 41.0], [0, 70.0, 29.5], [0, 0, 1]])
+    for _ in range(20):
+        x0, y0 = rng.uniform(-30, W - 10), rng.uniform(-30, H - 10)
+        box = np.array([[x0, y0, x0 + rng.uniform(8, 40), y0 + rng.uniform(8, 40)]])
+        Kc = crop_cameras(K, box, width, height)
+        for ratio in (1, 0):
+            cover = image_coverage(K[None], Kc, width, height, (W, H), sampling_ratio=ratio)
+            ones = crop_images(torch.ones(1, 3, H, W), K[None], Kc, width, height, sampling_ratio=ratio)
+            assert cover.shape == (1, 1, height, width)
+            torch.testing.assert_close(cover.expand_as(ones), ones, rtol=0, atol=1e-6)
+        i, j = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+        uv = np.stack([i, j, np.ones_like(i)], -1) @ np.linalg.inv(Kc[0] @ np.linalg.inv(K)).T
+        u, v = uv[..., 0], uv[..., 1]
+        c = image_coverage(K[None], Kc, width, height, (W, H), sampling_ratio=1)[0, 0].numpy()
+        inside = (u >= 0.5) & (u <= W - 0.5) & (v >= 0.5) & (v <= H - 0.5)
+        beyond = (u < -0.5 - 1e-6) | (u > W + 0.5 + 1e-6) | (v < -0.5 - 1e-6) | (v > H + 0.5 + 1e-6)
+        assert np.allclose(c[inside], 1.0, atol=1e-6) and np.all(c[beyond] == 0.0)
+    fully_inside = crop_cameras(K, np.array([[30.0, 25.0, 40.0, 33.0]]), width, height)
+    assert torch.allclose(image_coverage(K[None], fully_inside, width, height, (W, H)), torch.ones(1), atol=1e-6)
+    with pytest.raises(ValueError, match="image_size"):
+        image_coverage(K[None], fully_inside, width, height, (0, H))
 
 
 def test_crop_images_rejects_a_non_crop_camera():

@@ -3,7 +3,7 @@
 - the written network's float tensors (weights and batch-norm statistics) are the members' mean,
   its integer counters their maximum, and it loads as a refiner like any run;
 - a soup of one network with itself computes exactly what that network computes;
-- members that cannot be averaged (another backbone, crop or renderer), a single member and an
+- members that cannot be averaged (another backbone, crop, renderer or border mask), a single member and an
   --out that already holds a checkpoint are one line naming the file, exit 2, nothing written;
 - a soup has no training state: `pose train --resume` on it is refused by name.
 """
@@ -73,7 +73,7 @@ def test_a_soup_of_one_network_with_itself_is_that_network(tmp_path, capsys):
         assert torch.equal(one(observed, rendered), soup(observed, rendered))
 
 
-@pytest.mark.parametrize("kind", ["backbone", "crop", "renderer"])
+@pytest.mark.parametrize("kind", ["backbone", "crop", "renderer", "border_mask"])
 def test_members_that_cannot_be_averaged_are_refused_by_name(tmp_path, capsys, kind):
     a = _member(tmp_path / "a", 1)
     if kind == "backbone":
@@ -82,9 +82,12 @@ def test_members_that_cannot_be_averaged_are_refused_by_name(tmp_path, capsys, k
     elif kind == "crop":
         b = _member(tmp_path / "other", 2, cfg={**CFG, "crop_size": [40, 30]})
         want = "crop_size"
-    else:
+    elif kind == "renderer":
         b = _member(tmp_path / "other", 2, cfg={**CFG, "renderer": "nerf"})
         want = "nerf renders"
+    else:  # trained on renders blanked beyond the image border: another input
+        b = _member(tmp_path / "other", 2, cfg={**CFG, "border_mask": True})
+        want = "border_mask True"
     rc, err = _soup(tmp_path / "soup", a, b, capsys=capsys)
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1 and "other" in lines[0] and want in lines[0], err

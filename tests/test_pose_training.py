@@ -8,6 +8,7 @@
 - a run checkpointed and resumed gives exactly the losses of the uninterrupted run;
 - ``--init`` starts from an earlier run's weights, with a new optimizer at step 0, and keeps its
   crop and refiner loss unless the command line names others;
+- ``--border-mask``: the refiner's render is blanked exactly where its crop leaves the image;
 - bad input: one line naming it, exit 2, nothing written.
 """
 
@@ -24,7 +25,8 @@ import torch
 from nerfpose.cli import main
 from nerfpose.pose.checkpoint import load_pose_checkpoint, read_pose_payload
 from nerfpose.pose.samples import PoseObjectSamples
-from nerfpose.pose.training import PoseTrainer, TrainConfig, refiner_point_error
+from nerfpose.pose.crops import crop_cameras, image_coverage, project_boxes
+from nerfpose.pose.training import PoseTrainer, StepTimer, TrainConfig, refiner_point_error
 
 CROP = (32, 24)
 
@@ -420,3 +422,59 @@ def test_cli_weight_decay_is_saved_and_fixed_on_resume(data, tmp_path, capsys):
     old = TrainConfig().to_dict()
     del old["weight_decay"]  # a run written before the option existed: plain Adam
     assert TrainConfig.from_dict(old).weight_decay == 0.0
+
+
+@pytest.mark.parametrize("border_mask", [True, False])
+def test_border_mask_blanks_the_render_where_the_crop_leaves_the_image(data, border_mask):
+    """A pose whose object straddles the image's left edge: with --border-mask the network's
+    rendered input is the render times the observed crop's image coverage (0 beyond the border,
+    where the observed crop is 0 too); without it, the whole render."""
+    root, samples, renderers = data
+    trainer = PoseTrainer(_config(root, stage="refiner", augment=False, refiner_iterations=1,
+                                  border_mask=border_mask), samples, renderers)
+    batch = trainer.batch_inputs([0], augment=False)
+    T = batch["T_gt"].copy()
+    K = batch["K"]
+    T[0, 0, 3] = -K[0, 0, 2] * T[0, 2, 3] / K[0, 0, 0]  # the origin projects onto u = 0
+    captured = []
+    trainer.network.eval()  # batch-norm on one sample
+    hook = trainer.network.register_forward_hook(lambda module, inputs, output: captured.append(inputs))
+    try:
+        trainer.refine(batch, T, StepTimer(), with_loss=False)
+    finally:
+        hook.remove()
+    observed, rendered = captured[0]
+    K_crop = crop_cameras(K, project_boxes(K, T, batch["points"][0]), *CROP, trainer.cfg.crop_scale)
+    whole = torch.from_numpy(trainer.render_estimates(batch, K_crop, T)).permute(0, 3, 1, 2)
+    H, W = batch["images"].shape[-2:]
+    cover = image_coverage(K, K_crop, *CROP, (W, H))
+    beyond = (cover == 0).expand_as(whole)
+    assert beyond.any() and whole[beyond].abs().sum() > 0  # the render reaches beyond the border
+    assert torch.all(observed[beyond[:, :3]] == 0)        # where the observed crop has no image
+    if border_mask:
+        torch.testing.assert_close(rendered, whole * cover, rtol=0, atol=0)
+        assert torch.all(rendered[beyond] == 0)
+    else:
+        torch.testing.assert_close(rendered, whole, rtol=0, atol=0)
+
+
+def test_cli_border_mask_is_saved_kept_by_init_fixed_on_resume_and_refiner_only(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--renderer", "mesh", "--backbone", "narrow",
+              "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet"]
+    masked, plain = tmp_path / "masked", tmp_path / "plain"
+    assert main(common + ["--stage", "refiner", "--border-mask", "--steps", "1", "--out", str(masked)]) == 0
+    assert read_pose_payload(masked)["train_config"]["border_mask"] is True
+    assert main(common + ["--stage", "refiner", "--init", str(masked), "--steps", "0", "--out", str(tmp_path / "ft")]) == 0
+    assert read_pose_payload(tmp_path / "ft")["train_config"]["border_mask"] is True  # a fine-tune sees what it learnt on
+    assert main(common + ["--stage", "refiner", "--steps", "1", "--out", str(plain)]) == 0
+    assert read_pose_payload(plain)["train_config"]["border_mask"] is False
+    capsys.readouterr()
+    assert main(common + ["--stage", "refiner", "--resume", "--border-mask", "--steps", "2", "--out", str(plain)]) == 2
+    assert "--border-mask (the run's renders are not blanked)" in capsys.readouterr().err
+    assert main(common + ["--stage", "coarse", "--border-mask", "--steps", "1", "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--border-mask: only the refiner" in err and not (tmp_path / "c").exists()
+    old = TrainConfig().to_dict()
+    del old["border_mask"]  # a run written before the option existed: whole renders
+    assert TrainConfig.from_dict(old).border_mask is False

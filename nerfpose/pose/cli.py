@@ -108,6 +108,9 @@ def add_train_parser(verbs) -> None:
                    "curriculum; the depth noise stays whole; default 0: the full noise from the start)")
     p.add_argument("--noise-ramp-start", type=float, default=None, metavar="F",
                    help="with --noise-ramp: the fraction of the rotation and xy noise at step 0 (default 0)")
+    p.add_argument("--border-mask", action="store_true",
+                   help="refiner: blank the render where its crop lies beyond the image's border, as the observed "
+                   "crop is there, so a cut object is cut alike in both (default off; with --init the earlier run's)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--strong-augment", action="store_true",
@@ -148,6 +151,8 @@ def resume_conflicts(args, cfg) -> list[str]:
         out.append("--no-augment (the run augments)")
     if args.strong_augment and not cfg.augmentation.is_strong:
         out.append("--strong-augment (the run's augmentation is the default)")
+    if args.border_mask and not cfg.border_mask:
+        out.append("--border-mask (the run's renders are not blanked)")
     if args.no_stem_pool and cfg.stem_pool:
         out.append("--no-stem-pool (the run's network has the max-pool)")
     return out
@@ -181,6 +186,8 @@ def train_config_from_args(args):
         cfg.augmentation = AugmentConfig.strong()
     if args.no_stem_pool:
         cfg.stem_pool = False
+    if args.border_mask:
+        cfg.border_mask = True
     if args.steps is not None or args.minutes is not None:
         cfg.steps, cfg.minutes = args.steps, args.minutes
     return cfg
@@ -268,6 +275,7 @@ def prepare_training(args):
             for key, given in (("loss_scale", args.loss_scale), ("rotation_weight", args.rotation_weight)):
                 if given is None and key in earlier:
                     setattr(cfg, key, earlier[key])
+            cfg.border_mask = cfg.border_mask or bool(earlier.get("border_mask", False))
         network = init.network.train()
         init_layout = layout_of(network.render_channels)
         if args.render_input is None:

@@ -129,6 +129,25 @@ def crop_images(images: torch.Tensor, K, K_crop, width: int, height: int,
                      spatial_scale=1.0, sampling_ratio=int(sampling_ratio), aligned=True)
 
 
+def image_coverage(K, K_crop, width: int, height: int, image_size: tuple[int, int],
+                   sampling_ratio: int = 0) -> torch.Tensor:
+    """(B, 1, height, width) float32: how much of each crop pixel of ``K_crop`` lies in the
+    original image of ``image_size`` (W, H) seen by ``K``: 1 inside, 0 beyond its border.
+
+    It is ``crop_images`` of an all-ones image with the same ``sampling_ratio`` (roi_align's
+    border rule exactly), so a render multiplied by it is blanked where the observed crop is:
+    a cut object is then cut the same way in the observed crop and in the render beside it.
+    """
+    W, H = (int(v) for v in image_size)
+    if W <= 0 or H <= 0:
+        raise ValueError(f"image_size: expected a positive (W, H), got {image_size!r}")
+    win = windows_from_cameras(K, K_crop, width, height)
+    rois = torch.cat([torch.zeros(win.shape[0], 1), torch.as_tensor(win, dtype=torch.float32)], dim=1)
+    ones = torch.ones(1, 1, H, W)
+    return roi_align(ones, rois, output_size=(height, width), spatial_scale=1.0,
+                     sampling_ratio=int(sampling_ratio), aligned=True)
+
+
 def project_boxes(K, T_cam_obj, points) -> np.ndarray:
     """(B, 4) xyxy boxes of ``points`` (N, 3, object frame, m) projected by each pose.
 

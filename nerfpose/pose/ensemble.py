@@ -49,6 +49,7 @@ def inputs_of(ck: PoseCheckpoint) -> dict:
     views = int(getattr(ck.network, "render_views", 1))
     return {"crop_size": tuple(ck.crop_size), "crop_scale": float(ck.crop_scale),
             "render_channels": int(ck.render_channels), "render_views": views,
+            "border_mask": bool(ck.train_config.get("border_mask", False)),
             "view_angle_deg": float(ck.train_config.get("view_angle_deg", DEFAULT_VIEW_ANGLE_DEG)) if views > 1 else None}
 
 

@@ -201,7 +201,10 @@ class PoseEstimator:
                 tm.per_iteration.append({"stopped": "pose behind the camera"})
                 break
             observed = crops.crop_images(image, K[None], K_crop, w, h)
-            out = self._network(ck, observed, self._refiner_input(obj_id, K_crop, T, tm), tm)
+            rendered = self._refiner_input(obj_id, K_crop, T, tm)
+            if ck.train_config.get("border_mask", False):  # as the refiner was trained (TrainConfig)
+                rendered = rendered * crops.image_coverage(K[None], K_crop, w, h, (image.shape[-1], image.shape[-2]))
+            out = self._network(ck, observed, rendered, tm)
             T_new = apply_refiner_update(torch.from_numpy(T), torch.from_numpy(K_crop), out.double().cpu())
             T = T_new.numpy().copy()  # detached: the next iteration starts from plain numbers
             if trace is not None:

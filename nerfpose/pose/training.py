@@ -54,7 +54,7 @@ import torch
 
 from .augment import AugmentConfig, augment_images, occlude_images
 from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device, save_pose_checkpoint
-from .crops import crop_cameras, crop_images, project_boxes
+from .crops import crop_cameras, crop_images, image_coverage, project_boxes
 from .errors import PoseInputError
 from .hypotheses import coarse_rotations, initial_poses, rotation_angles_deg  # noqa: F401 (re-exported)
 from .losses import coarse_loss, refiner_loss, symmetric_point_distance, symmetric_truths
@@ -117,6 +117,9 @@ class TrainConfig:
                                                 # of the split's objects (translation errors count in length, as
                                                 # the benchmark's cm); metres: MegaPose's
     rotation_weight: float = 1.0                # weight of the loss's rotation part (xy and depth: 1)
+    border_mask: bool = False                   # refiner: blank the render where its crop lies beyond the
+                                                # observed image's border, as the observed crop is there, so a
+                                                # cut object is cut alike in both (crops.image_coverage)
     xy_output_scale: float | None = None        # a new refiner's crop pixels per raw xy output (networks.py);
                                                 # None: crop width / 6.4 (10 at 64 px); 1 before it existed
     # coarse
@@ -191,6 +194,8 @@ class TrainConfig:
             raise PoseInputError(f"--noise-ramp-start {self.noise_ramp_start}: expected a fraction in [0, 1]")
         if self.noise_ramp_steps and self.perturbation_pool > 0:
             raise PoseInputError("--noise-ramp with perturbation_pool: the pool is drawn once, it cannot grow")
+        if self.border_mask and self.stage != "refiner":
+            raise PoseInputError("--border-mask: only the refiner's renders are blanked beyond the image border")
         if self.noise_ramp_steps and self.stage != "refiner":
             raise PoseInputError("--noise-ramp: only the refiner's inputs are perturbed")
         if any(int(s) != s or s < 1 for s in self.lr_decay_steps) or list(self.lr_decay_steps) != sorted(set(self.lr_decay_steps)):
@@ -475,7 +480,7 @@ class PoseTrainer:
 
         return {
             "items": items, "images": images, "obj_ids": obj_ids, "observe": observe, "synthetic": scenes,
-            "K": K_all,
+            "K": K_all, "n_real": n_real,
             "T_gt": np.stack([s.T_cam_obj for s in items]),
             "boxes": np.stack([s.box for s in items]),
             "points": np.stack([self.samples.points[o] for o in obj_ids]),
@@ -513,6 +518,8 @@ class PoseTrainer:
             obs = batch["observe"](K_crop)
             timer.lap("other")
             rend = to_chw(self.render_estimates(batch, K_crop, T), dev)
+            if cfg.border_mask and batch["n_real"]:
+                rend = self.blank_beyond_border(rend, batch, K_crop)
             timer.lap("render")
             out = self.network(obs, rend)
             T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
@@ -523,6 +530,16 @@ class PoseTrainer:
             T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
             timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
+
+    @staticmethod
+    def blank_beyond_border(rend: torch.Tensor, batch: dict, K_crop: np.ndarray) -> torch.Tensor:
+        """``rend`` with the real samples' renders zero where their crops leave the image (the
+        synthetic ones come after them and are composited inside their windows: left whole)."""
+        n = batch["n_real"]
+        H, W = batch["images"].shape[-2:]
+        w, h = rend.shape[-1], rend.shape[-2]
+        cover = image_coverage(batch["K"][:n], K_crop[:n], w, h, (W, H)).to(rend.device, rend.dtype)
+        return torch.cat([rend[:n] * cover, rend[n:]])
 
     def render_estimates(self, batch: dict, K_crop: np.ndarray, T: np.ndarray) -> np.ndarray:
         """(B, h, w, C x views) refiner input: the renders at the estimates T and, with several
