@@ -212,6 +212,11 @@ def test_image_coverage_is_one_inside_the_image_zero_beyond_it_and_the_observed_
         inside = (u >= 0.5) & (u <= W - 0.5) & (v >= 0.5) & (v <= H - 0.5)
         beyond = (u < -0.5 - 1e-6) | (u > W + 0.5 + 1e-6) | (v < -0.5 - 1e-6) | (v > H + 0.5 + 1e-6)
         assert np.allclose(c[inside], 1.0, atol=1e-6) and np.all(c[beyond] == 0.0)
+    boxes = np.array([[-20.0, 10.0, 15.0, 40.0], [60.0, 45.0, 95.0, 70.0], [30.0, 25.0, 40.0, 33.0]])
+    many = crop_cameras(K, boxes, width, height)  # one image into several crop cameras at once
+    torch.testing.assert_close(image_coverage(K[None], many, width, height, (W, H)),
+                               torch.cat([image_coverage(K[None], many[i:i + 1], width, height, (W, H))
+                                          for i in range(3)]), rtol=0, atol=0)
     fully_inside = crop_cameras(K, np.array([[30.0, 25.0, 40.0, 33.0]]), width, height)
     assert torch.allclose(image_coverage(K[None], fully_inside, width, height, (W, H)), torch.ones(1), atol=1e-6)
     with pytest.raises(ValueError, match="image_size"):

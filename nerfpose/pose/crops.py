@@ -106,7 +106,8 @@ def windows_from_cameras(K, K_crop, width: int, height: int) -> np.ndarray:
 
 def crop_images(images: torch.Tensor, K, K_crop, width: int, height: int,
                 sampling_ratio: int = 0) -> torch.Tensor:
-    """Resample ``images`` (B, 3, H, W) float into the crop cameras: (B, 3, height, width).
+    """Resample ``images`` (B, C, H, W) float into the crop cameras: (B, C, height, width); one
+    image (B = 1) is resampled into every crop camera given.
 
     Crop pixel (i, j) takes the image at the original-image point that ``K_crop`` maps to
     (i + 0.5, j + 0.5), bilinearly interpolated between pixel centres. ``roi_align`` with
@@ -121,10 +122,11 @@ def crop_images(images: torch.Tensor, K, K_crop, width: int, height: int,
     if not images.is_floating_point():
         raise ValueError(f"images: expected a float tensor, got {images.dtype}")
     win = windows_from_cameras(K, K_crop, width, height)
-    if win.shape[0] != images.shape[0]:
+    if win.shape[0] != images.shape[0] and images.shape[0] != 1:
         raise ValueError(f"K_crop: expected {images.shape[0]} crop cameras (one per image), got {win.shape[0]}")
     rois = torch.as_tensor(win, dtype=images.dtype, device=images.device)
-    idx = torch.arange(images.shape[0], dtype=images.dtype, device=images.device)[:, None]
+    idx = (torch.arange(win.shape[0]) if images.shape[0] > 1 else torch.zeros(win.shape[0]))
+    idx = idx.to(images.dtype).to(images.device)[:, None]
     return roi_align(images, torch.cat([idx, rois], dim=1), output_size=(height, width),
                      spatial_scale=1.0, sampling_ratio=int(sampling_ratio), aligned=True)
 
@@ -141,11 +143,7 @@ def image_coverage(K, K_crop, width: int, height: int, image_size: tuple[int, in
     W, H = (int(v) for v in image_size)
     if W <= 0 or H <= 0:
         raise ValueError(f"image_size: expected a positive (W, H), got {image_size!r}")
-    win = windows_from_cameras(K, K_crop, width, height)
-    rois = torch.cat([torch.zeros(win.shape[0], 1), torch.as_tensor(win, dtype=torch.float32)], dim=1)
-    ones = torch.ones(1, 1, H, W)
-    return roi_align(ones, rois, output_size=(height, width), spatial_scale=1.0,
-                     sampling_ratio=int(sampling_ratio), aligned=True)
+    return crop_images(torch.ones(1, 1, H, W), K, K_crop, width, height, sampling_ratio)
 
 
 def project_boxes(K, T_cam_obj, points) -> np.ndarray:
