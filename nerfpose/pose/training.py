@@ -480,7 +480,7 @@ class PoseTrainer:
 
         return {
             "items": items, "images": images, "obj_ids": obj_ids, "observe": observe, "synthetic": scenes,
-            "K": K_all, "n_real": n_real,
+            "K": K_all,
             "T_gt": np.stack([s.T_cam_obj for s in items]),
             "boxes": np.stack([s.box for s in items]),
             "points": np.stack([self.samples.points[o] for o in obj_ids]),
@@ -518,7 +518,7 @@ class PoseTrainer:
             obs = batch["observe"](K_crop)
             timer.lap("other")
             rend = to_chw(self.render_estimates(batch, K_crop, T), dev)
-            if cfg.border_mask and batch["n_real"]:
+            if cfg.border_mask and batch["images"] is not None:
                 rend = self.blank_beyond_border(rend, batch, K_crop)
             timer.lap("render")
             out = self.network(obs, rend)
@@ -535,7 +535,7 @@ class PoseTrainer:
     def blank_beyond_border(rend: torch.Tensor, batch: dict, K_crop: np.ndarray) -> torch.Tensor:
         """``rend`` with the real samples' renders zero where their crops leave the image (the
         synthetic ones come after them and are composited inside their windows: left whole)."""
-        n = batch["n_real"]
+        n = len(batch["items"]) - len(batch["synthetic"])  # real samples come first
         H, W = batch["images"].shape[-2:]
         w, h = rend.shape[-1], rend.shape[-2]
         cover = image_coverage(batch["K"][:n], K_crop[:n], w, h, (W, H)).to(rend.device, rend.dtype)
