@@ -10,7 +10,9 @@ shaders: glass, metal, ...):
     95 % bootstrap interval of the last medians (instances resampled: on 30 test scenes it is
     several degrees wide, wider than most differences between refiners); ``--per-draw`` keeps
     every draw and splits each object's final depth and rotation errors into the image's offset
-    (where the refiner ends on that image from any start) and the draws' scatter about it;
+    (where the refiner ends on that image from any start) and the draws' scatter about it, and
+    each family's draws by where the target's missing part is (``visibility_split``: visible,
+    cut by the image border, hidden by other objects);
 (b) the whole pipeline (104 coarse hypotheses, best -> refiner x 3; with ``--pose-hypotheses K``
     the K best refined and scored again by the coarse network) on the held-out ``test``
     split when the dataset has one (else ``train_pbr``, said so in the output) with
@@ -192,6 +194,45 @@ def fixed_point_split(draws: list[dict], iteration: int = -1) -> dict[str, dict]
     return out
 
 
+#: The groups of ``visibility_split``, in the order printed.
+VISIBILITY_GROUPS = ("visible", "cut", "hidden", "edge")
+
+
+def visibility_group(visib_fract: float, cut: bool, visible_min: float = 0.9) -> str:
+    """Where a target's missing part is: ``visible`` (at least ``visible_min`` of it visible, its
+    whole box inside the image), ``cut`` (less visible, its box leaves the image: the border
+    hides it), ``hidden`` (less visible, its box inside: other objects hide it), ``edge`` (at
+    least ``visible_min`` visible with its box leaving the image: a sliver cut by the border)."""
+    if visib_fract >= visible_min:
+        return "edge" if cut else "visible"
+    return "cut" if cut else "hidden"
+
+
+def visibility_split(draws: list[dict], families: dict[int, str], visible_min: float = 0.9) -> dict[str, dict]:
+    """Per material family and ``visibility_group``, the medians of the draws' start and final
+    errors: ``start`` and ``last`` are [rotation (deg), translation (cm)], with the number of
+    ``draws`` and ``instances``. ``draws`` are ``refiner_alone``'s per-draw rows (with ``cut``)."""
+    out: dict[str, dict] = {}
+    grouped: dict[tuple[str, str], list[dict]] = {}
+    for r in draws:
+        g = visibility_group(r["visib_fract"], r["cut"], visible_min)
+        grouped.setdefault((families[r["obj_id"]], g), []).append(r)
+    for (fam, g), rows in sorted(grouped.items(), key=lambda kv: (kv[0][0], VISIBILITY_GROUPS.index(kv[0][1]))):
+        e = np.asarray([[r["errors"][0][:2], r["errors"][-1][:2]] for r in rows])  # (n, 2, 2)
+        out.setdefault(fam, {})[g] = {
+            "draws": len(rows), "instances": len({(r["obj_id"], r["scene_id"], r["im_id"]) for r in rows}),
+            "start": np.median(e[:, 0], axis=0).round(3).tolist(), "last": np.median(e[:, 1], axis=0).round(3).tolist()}
+    return out
+
+
+def box_leaves_image(box_xyxy: np.ndarray | None, width: int, height: int) -> bool:
+    """Whether a box (xyxy, continuous pixels) reaches beyond the width x height image."""
+    if box_xyxy is None:
+        return False
+    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
+    return x0 < 0 or y0 < 0 or x1 > width or y1 > height
+
+
 def _medians(e: list, draws: int, resamples: int = 2000, seed: int = 0) -> dict:
     """Medians per iteration, and a 95 % bootstrap interval of the last iteration's rotation and
     translation medians with the *instances* resampled (rows come in blocks of ``draws`` per
@@ -235,6 +276,7 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
                 if per_draw is not None:
                     per_draw.append({"scene_id": sid, "im_id": iid, "obj_id": g.obj_id,
                                      "visib_fract": round(float(g.visib_fract), 4),
+                                     "cut": box_leaves_image(g.box_obj, rgb.shape[1], rgb.shape[0]),
                                      "depth_cm": round(100.0 * float(g.T_cam_obj[2, 3]), 3),
                                      "errors": [[round(v, 4) for v in e] for e in row],
                                      "rot_error": _error_rotation(trace[-1], g.T_cam_obj, syms[g.obj_id])
@@ -297,12 +339,14 @@ def markdown(res: dict) -> str:
           "| Renderer | Material | n (instances) | rotation (deg) | its interval | translation (cm) | its interval "
           "| its depth part, abs(dz) (cm) |",
           "|---|---|---|---|---|---|---|---|"]
-    fixed_points = []
+    fixed_points, visibility = [], []
     for r, rr in res["renderers"].items():
         ra = dict(rr.get("refiner_alone", {}))
         per_obj = ra.pop("per_object", {})
         if "fixed_point" in ra:
             fixed_points.append((r, ra.pop("fixed_point")))
+        if "visibility" in ra:
+            visibility.append((r, ra.pop("visibility")))
         rows = list(ra.items()) + [(f"obj {o} ({res['families'].get(o, '?')})", a) for o, a in per_obj.items()]
         for fam, a in rows:
             ci = a["last_ci95"]
@@ -322,6 +366,20 @@ def markdown(res: dict) -> str:
                 rot = (f"{v['rot_offset_deg']:.1f} | {v['rot_scatter_deg']:.1f}" if "rot_offset_deg" in v else "- | -")
                 L.append(f"| {r} | obj {o} ({res['families'].get(o, '?')}) | {v['instances']} | {v['image_offset_cm']:.2f} "
                          f"| {v['draw_scatter_cm']:.2f} | {v['image_share']:.2f} | {rot} |")
+    if visibility:
+        L += ["", "Where the missing part is (`--per-draw`): visible = visib_fract >= 0.9 and bbox_obj inside the "
+              "image; cut = under 0.9 with bbox_obj leaving the image (the border hides it); hidden = under 0.9 "
+              "inside it (other objects hide it); edge = at least 0.9 with bbox_obj leaving it. Medians, rotation "
+              "(deg) / translation (cm), and the last over the start.", "",
+              "| Renderer | Material | group | draws (instances) | start | last | last / start |",
+              "|---|---|---|---|---|---|---|"]
+        for r, vis in visibility:
+            for fam, groups in vis.items():
+                for g, v in groups.items():
+                    (r0, t0), (r1, t1) = v["start"], v["last"]
+                    ratio = f"{r1 / r0:.2f} / {t1 / t0:.2f}" if r0 > 0 and t0 > 0 else "-"
+                    L.append(f"| {r} | {fam} | {g} | {v['draws']} ({v['instances']}) | {r0:.2f} / {t0:.3f} "
+                             f"| {r1:.2f} / {t1:.3f} | {ratio} |")
     k = res.get("pose_hypotheses", 1)
     L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
           ("The best coarse hypothesis refined." if k == 1 else
@@ -379,7 +437,8 @@ def main(argv=None) -> int:
     ap.add_argument("--per-draw", action="store_true",
                     help="(a): keep every draw's errors per iteration in the JSON, and split each object's final "
                          "depth and rotation errors into the image's offset and the draws' scatter "
-                         "(fixed_point_split)")
+                         "(fixed_point_split), and each family's draws into visible / cut / hidden / edge "
+                         "(visibility_split)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
     ap.add_argument("--device", default="cpu")
@@ -464,6 +523,7 @@ def main(argv=None) -> int:
         if draws_r:
             rr["refiner_alone_draws"] = draws_r
             rr["refiner_alone"]["fixed_point"] = fixed_point_split(draws_r)
+            rr["refiner_alone"]["visibility"] = visibility_split(draws_r, families)
         if "b" in parts:
             rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device,
                                       args.pose_hypotheses)

@@ -1,5 +1,6 @@
-"""benchmarks/pose.py's error arithmetic: the signed depth error's sign, and the split of the
-final depth error into each image's offset and each draw's scatter. Pure numbers, no renderer."""
+"""benchmarks/pose.py's error arithmetic: the signed depth error's sign, the split of the final
+depth error into each image's offset and each draw's scatter, and the split of the draws by where
+the target's missing part is (and the whole-object box it reads from the smoke build)."""
 
 from __future__ import annotations
 
@@ -84,3 +85,77 @@ def test_error_rotation_is_taken_at_the_nearest_symmetric_copy():
     E = pose._error_rotation(T, T_gt, np.stack([np.eye(4), S]))
     np.testing.assert_allclose(E, _about(0, 3.0), atol=1e-9)
     assert pose._angle_deg(E) == pytest.approx(pose._errors(T, T_gt, np.stack([np.eye(4), S]))[0])
+
+
+def test_visibility_groups_name_where_the_missing_part_is():
+    assert pose.visibility_group(0.95, cut=False) == "visible"
+    assert pose.visibility_group(0.90, cut=False) == "visible"      # the threshold is visible
+    assert pose.visibility_group(0.50, cut=True) == "cut"
+    assert pose.visibility_group(0.50, cut=False) == "hidden"
+    assert pose.visibility_group(0.97, cut=True) == "edge"
+    assert pose.visibility_group(0.85, cut=False, visible_min=0.8) == "visible"
+
+
+def test_a_box_leaves_the_image_only_beyond_its_pixels():
+    W, H = 128, 96
+    assert not pose.box_leaves_image(np.array([0.0, 0.0, 128.0, 96.0]), W, H)   # the whole image
+    assert pose.box_leaves_image(np.array([-1.0, 10.0, 40.0, 50.0]), W, H)
+    assert pose.box_leaves_image(np.array([10.0, 10.0, 40.0, 97.0]), W, H)
+    assert pose.box_leaves_image(np.array([100.0, 10.0, 129.0, 50.0]), W, H)
+    assert not pose.box_leaves_image(None, W, H)                              # no bbox_obj recorded
+
+
+def _vis_row(obj, scene, im, visib, cut, start, last):
+    return {"obj_id": obj, "scene_id": scene, "im_id": im, "visib_fract": visib, "cut": cut,
+            "errors": [[*start, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [*last, 0.0, 0.0]]}
+
+
+def test_visibility_split_takes_each_groups_medians_from_its_first_and_last_errors():
+    families = {1: "glass", 2: "metal"}
+    rows = [_vis_row(1, 0, 0, 1.0, False, (10.0, 1.0), (2.0, 0.2)),
+            _vis_row(1, 0, 0, 1.0, False, (20.0, 3.0), (4.0, 0.4)),
+            _vis_row(1, 0, 1, 0.5, True, (15.0, 2.0), (12.0, 1.5)),
+            _vis_row(2, 1, 0, 0.6, False, (30.0, 1.0), (25.0, 0.9)),
+            _vis_row(2, 1, 1, 0.95, True, (8.0, 1.0), (2.0, 0.3))]
+    vis = pose.visibility_split(rows, families)
+    assert list(vis) == ["glass", "metal"] and list(vis["glass"]) == ["visible", "cut"]
+    assert vis["glass"]["visible"] == {"draws": 2, "instances": 1, "start": [15.0, 2.0], "last": [3.0, 0.3]}
+    assert vis["glass"]["cut"] == {"draws": 1, "instances": 1, "start": [15.0, 2.0], "last": [12.0, 1.5]}
+    assert list(vis["metal"]) == ["hidden", "edge"]
+    assert vis["metal"]["hidden"]["last"] == [25.0, 0.9]
+    md = pose.markdown({"dataset": "d", "split": "test", "device": "cpu", "threads": 1, "coarse": None,
+                        "refiner": "r", "families": {"1": "glass", "2": "metal"}, "training": [],
+                        "renderers": {"mesh": {"refiner_alone": {"visibility": vis}}}})
+    assert "| mesh | glass | cut | 1 (1) | 15.00 / 2.000 | 12.00 / 1.500 | 0.80 / 0.75 |" in md
+
+
+def test_ground_truth_records_carry_the_whole_box_which_holds_the_visible_one(smoke_build):
+    """The split's cut flag reads ``bbox_obj``: it must be the whole projected box, the visible
+    box inside it, and the same box where all of the object is visible inside the image."""
+    import json
+
+    from PIL import Image
+
+    from nerfpose.pose.detections import load_split_images
+
+    checked, cut = 0, 0
+    for split in ("train_pbr", "test"):
+        for (sid, iid), rec in load_split_images(smoke_build, split).items():
+            info = json.loads((smoke_build / split / f"{sid:06d}" / "scene_gt_info.json").read_text())[str(iid)]
+            W, H = Image.open(rec.rgb_path).size
+            for g, raw in zip(rec.gt, info):
+                if raw["px_count_visib"] == 0:
+                    assert g.box_obj is None
+                    continue
+                x, y, w, h = raw["bbox_obj"]
+                np.testing.assert_array_equal(g.box_obj, [x, y, x + w + 1, y + h + 1])
+                assert np.all(g.box_obj[:2] <= g.box_visib[:2]) and np.all(g.box_obj[2:] >= g.box_visib[2:])
+                if raw["px_count_visib"] == raw["px_count_all"]:
+                    np.testing.assert_array_equal(g.box_obj, g.box_visib)
+                if pose.box_leaves_image(g.box_obj, W, H):
+                    # the visible box stays inside the image, and the border hid part of the object
+                    assert not pose.box_leaves_image(g.box_visib, W, H)
+                    assert raw["px_count_visib"] < raw["px_count_all"]
+                    cut += 1
+                checked += 1
+    assert checked > 0 and cut > 0   # the smoke build's training scenes hold a target cut by the border

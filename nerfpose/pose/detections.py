@@ -42,6 +42,7 @@ class GTObject:
     T_cam_obj: np.ndarray        # (4, 4) float64, metres
     box_visib: np.ndarray        # (4,) xyxy, continuous pixels
     visib_fract: float
+    box_obj: np.ndarray | None = None   # (4,) xyxy of the whole projected object (may leave the image)
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,15 @@ def gt_box_to_xyxy(bbox) -> np.ndarray:
     return np.array([x, y, x + w + 1.0, y + h + 1.0], dtype=np.float64)
 
 
+def _whole_box(info: dict) -> np.ndarray | None:
+    """A ``scene_gt_info`` entry's ``bbox_obj`` as xyxy; None where it is absent or BOP's [-1] * 4
+    (an instance with no visible pixel)."""
+    box = info.get("bbox_obj")
+    if box is None or box[2] < 0 or box[3] < 0:
+        return None
+    return gt_box_to_xyxy(box)
+
+
 def load_split_images(root: str | Path, split: str) -> dict[tuple[int, int], ImageRecord]:
     """Every image of ``<root>/<split>`` (found through the dataset index, files checked once)."""
     try:
@@ -106,7 +116,9 @@ def load_split_images(root: str | Path, split: str) -> dict[tuple[int, int], Ima
         gts = scene.gt.get(ref.im_id, [])
         info = scene.gt_info.get(ref.im_id, [])
         objs = tuple(GTObject(g.obj_id, g.T_cam_obj, gt_box_to_xyxy(info[k]["bbox_visib"]),
-                              float(info[k].get("visib_fract", 0.0))) for k, g in enumerate(gts))
+                              float(info[k].get("visib_fract", 0.0)),
+                              _whole_box(info[k]))
+                     for k, g in enumerate(gts))
         K = from_integer_centre_K(scene.camera[ref.im_id].K)
         images[(ref.scene_id, ref.im_id)] = ImageRecord(ref.scene_id, ref.im_id, ds.index.root / ref.rgb, K, objs)
     return images
