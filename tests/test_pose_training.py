@@ -9,6 +9,7 @@
 - ``--init`` starts from an earlier run's weights, with a new optimizer at step 0, and keeps its
   crop and refiner loss unless the command line names others;
 - ``--border-mask``: the refiner's render is blanked exactly where its crop leaves the image;
+- ``--partial-repeat K``: an epoch shows each sample under 0.9 visible K times, the others once;
 - bad input: one line naming it, exit 2, nothing written.
 """
 
@@ -478,3 +479,41 @@ def test_cli_border_mask_is_saved_kept_by_init_fixed_on_resume_and_refiner_only(
     old = TrainConfig().to_dict()
     del old["border_mask"]  # a run written before the option existed: whole renders
     assert TrainConfig.from_dict(old).border_mask is False
+
+
+def test_partial_repeat_shows_each_partial_sample_k_times_an_epoch(data):
+    """--partial-repeat K: an epoch visits every sample under 0.9 visible K times and the others
+    once; with 1 (the default) the epoch order is the one every earlier run drew."""
+    from nerfpose.pose.training import PARTIAL_VISIB_FRACT
+
+    root, samples, renderers = data
+    partial = {i for i, s in enumerate(samples.items) if s.visib_fract < PARTIAL_VISIB_FRACT}
+    assert 0 < len(partial) < len(samples)  # the smoke build has both kinds
+    trainer = PoseTrainer(_config(root, partial_repeat=3, seed=5), samples, renderers)
+    epoch = trainer.next_indices(len(samples) + 2 * len(partial))
+    counts = np.bincount(epoch, minlength=len(samples))
+    assert all(counts[i] == (3 if i in partial else 1) for i in range(len(samples)))
+    assert trainer.epoch == 0 and trainer.next_indices(1) and trainer.epoch == 1
+
+    plain = PoseTrainer(_config(root, seed=5), samples, renderers)
+    np.testing.assert_array_equal(plain.perm, np.random.default_rng(5).permutation(len(samples)))
+    with pytest.raises(Exception, match="--partial-repeat 0"):
+        _config(root, partial_repeat=0).validate()
+
+
+def test_cli_partial_repeat_is_saved_fixed_on_resume_and_not_inherited(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--stage", "refiner", "--renderer", "mesh", "--backbone",
+              "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet"]
+    run = ["--out", str(tmp_path / "r")]
+    assert main(common + run + ["--partial-repeat", "4", "--steps", "1"]) == 0
+    assert read_pose_payload(tmp_path / "r")["train_config"]["partial_repeat"] == 4
+    capsys.readouterr()
+    assert main(common + run + ["--resume", "--partial-repeat", "2", "--steps", "2"]) == 2
+    assert "--partial-repeat 2 (the run's: 4)" in capsys.readouterr().err
+    assert main(common + run + ["--resume", "--steps", "2"]) == 0
+    assert main(common + ["--init", str(tmp_path / "r"), "--steps", "1", "--out", str(tmp_path / "ft")]) == 0
+    assert read_pose_payload(tmp_path / "ft")["train_config"]["partial_repeat"] == 1  # a sampling choice of each run
+    old = TrainConfig().to_dict()
+    del old["partial_repeat"]  # a run written before the option existed
+    assert TrainConfig.from_dict(old).partial_repeat == 1

@@ -10,6 +10,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py, est
                         [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|balanced|metres] [--rotation-weight W]
                         [--render-input rgb|rgb+alpha|rgb+normals] [--no-stem-pool]
                         [--render-views 1|3|5] [--view-angle DEG] [--noise-ramp STEPS] [--noise-ramp-start F]
+                        [--partial-repeat K]
     nerfpose pose soup --out RUN CKPT CKPT [CKPT ...]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
@@ -111,6 +112,9 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--border-mask", action="store_true",
                    help="refiner: blank the render where its crop lies beyond the image's border, as the observed "
                    "crop is there, so a cut object is cut alike in both (default off; with --init the earlier run's)")
+    p.add_argument("--partial-repeat", type=int, default=None, metavar="K",
+                   help="show each sample under 0.9 visible (cut by the image border or hidden by other objects) "
+                   "K times an epoch, the others once (default 1; not taken from an --init run)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--strong-augment", action="store_true",
@@ -130,7 +134,7 @@ def _error(msg: str) -> int:
 _RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "lr", "seed", "warmup_steps",
                                              "checkpoint_every", "source", "synthetic_fraction", "loss_scale",
                                              "rotation_weight", "xy_output_scale", "render_input", "render_views",
-                                             "weight_decay")},
+                                             "weight_decay", "partial_repeat")},
                  "noise_ramp": "noise_ramp_steps", "noise_ramp_start": "noise_ramp_start",
                  "crop": "crop_size", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
 
@@ -167,7 +171,7 @@ def train_config_from_args(args):
     overrides = {"backbone": args.backbone, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
                  "lr_decay_steps": args.lr_decay_steps, "lr_decay": args.lr_decay,
-                 "weight_decay": args.weight_decay,
+                 "weight_decay": args.weight_decay, "partial_repeat": args.partial_repeat,
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
                  "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,

@@ -65,6 +65,7 @@ from .update import apply_refiner_update
 from .views import DEFAULT_VIEW_ANGLE_DEG, RENDER_VIEWS, model_centres, stack_views, view_poses
 
 STAGES = ("coarse", "refiner")
+PARTIAL_VISIB_FRACT = 0.9  # under it a sample is partial: the benchmark's cut and hidden draws
 SOURCES = ("scenes", "synthetic", "mixed")
 RENDERERS = ("mesh", "nerf")
 LOSS_SCALES = ("diameter", "balanced", "metres")
@@ -129,6 +130,9 @@ class TrainConfig:
     # samples
     min_visib_fract: float = 0.1
     min_box_px: float = 4.0
+    partial_repeat: int = 1                     # samples under PARTIAL_VISIB_FRACT visible (cut by the border or
+                                                # hidden by other objects: (a)'s misses) appear this many times an
+                                                # epoch; 1: every sample once, as every run before it
     n_points: int = 500
     # bookkeeping
     checkpoint_every: int = 100
@@ -194,6 +198,8 @@ class TrainConfig:
             raise PoseInputError(f"--noise-ramp-start {self.noise_ramp_start}: expected a fraction in [0, 1]")
         if self.noise_ramp_steps and self.perturbation_pool > 0:
             raise PoseInputError("--noise-ramp with perturbation_pool: the pool is drawn once, it cannot grow")
+        if self.partial_repeat < 1:
+            raise PoseInputError(f"--partial-repeat {self.partial_repeat}: expected a count >= 1 (1: every sample once)")
         if self.border_mask and self.stage != "refiner":
             raise PoseInputError("--border-mask: only the refiner's renders are blanked beyond the image border")
         if self.noise_ramp_steps and self.stage != "refiner":
@@ -271,6 +277,14 @@ def noise_scale(cfg: TrainConfig, step: int) -> float:
         return 1.0
     t = min(1.0, step / cfg.noise_ramp_steps)
     return cfg.noise_ramp_start + (1.0 - cfg.noise_ramp_start) * t
+
+
+def epoch_items(samples: PoseObjectSamples, partial_repeat: int) -> np.ndarray:
+    """The sample indices one epoch visits, in order (the epoch shuffles them): each sample once,
+    and a partial one (``visib_fract`` under PARTIAL_VISIB_FRACT) ``partial_repeat`` times. With 1
+    it is ``arange(len(samples))``, so a permutation of it is the one every earlier run drew."""
+    counts = [partial_repeat if s.visib_fract < PARTIAL_VISIB_FRACT else 1 for s in samples.items]
+    return np.repeat(np.arange(len(samples)), counts)
 
 
 def perturb_poses(T: np.ndarray, rng: np.random.Generator, rot_deg: float, xy_m: float, depth_ratio: float) -> np.ndarray:
@@ -416,7 +430,8 @@ class PoseTrainer:
         self.aug_gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.step = 0
         self.epoch = 0
-        self.perm = self.rng.permutation(len(samples))
+        self.epoch_items = epoch_items(samples, cfg.partial_repeat)
+        self.perm = self.rng.permutation(self.epoch_items)
         self.pos = 0
         self.elapsed = 0.0
         self.cache = RenderCache(cfg.render_cache_mb) if (cfg.stage == "coarse" and cfg.render_cache_mb > 0) else None
@@ -444,7 +459,7 @@ class PoseTrainer:
         while len(out) < n:
             if self.pos >= len(self.perm):
                 self.epoch += 1
-                self.perm = self.rng.permutation(len(self.samples))
+                self.perm = self.rng.permutation(self.epoch_items)
                 self.pos = 0
             take = min(n - len(out), len(self.perm) - self.pos)
             out.extend(int(i) for i in self.perm[self.pos:self.pos + take])
