@@ -59,7 +59,7 @@ from nerfpose.pose.estimation import PoseEstimator, estimate_dataset  # noqa: E4
 from nerfpose.pose.render_input import layout_of  # noqa: E402
 from nerfpose.pose.renderers import load_renderers  # noqa: E402
 from nerfpose.pose.samples import symmetry_matrices  # noqa: E402
-from nerfpose.pose.training import perturb_poses  # noqa: E402
+from nerfpose.pose.training import PARTIAL_VISIB_FRACT, perturb_poses  # noqa: E402
 
 METRICS = ("AR_BOP", "AR_MSSD", "AR_MSPD", "AR_ADD", "AR_ADI", "IoU50")
 
@@ -198,7 +198,7 @@ def fixed_point_split(draws: list[dict], iteration: int = -1) -> dict[str, dict]
 VISIBILITY_GROUPS = ("visible", "cut", "hidden", "edge")
 
 
-def visibility_group(visib_fract: float, cut: bool, visible_min: float = 0.9) -> str:
+def visibility_group(visib_fract: float, cut: bool, visible_min: float = PARTIAL_VISIB_FRACT) -> str:
     """Where a target's missing part is: ``visible`` (at least ``visible_min`` of it visible, its
     whole box inside the image), ``cut`` (less visible, its box leaves the image: the border
     hides it), ``hidden`` (less visible, its box inside: other objects hide it), ``edge`` (at
@@ -208,7 +208,8 @@ def visibility_group(visib_fract: float, cut: bool, visible_min: float = 0.9) ->
     return "cut" if cut else "hidden"
 
 
-def visibility_split(draws: list[dict], families: dict[int, str], visible_min: float = 0.9) -> dict[str, dict]:
+def visibility_split(draws: list[dict], families: dict[int, str],
+                     visible_min: float = PARTIAL_VISIB_FRACT) -> dict[str, dict]:
     """Per material family and ``visibility_group``, the medians of the draws' start and final
     errors: ``start`` and ``last`` are [rotation (deg), translation (cm)], with the number of
     ``draws`` and ``instances``. ``draws`` are ``refiner_alone``'s per-draw rows (with ``cut``)."""
