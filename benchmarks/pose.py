@@ -368,9 +368,10 @@ def markdown(res: dict) -> str:
                 L.append(f"| {r} | obj {o} ({res['families'].get(o, '?')}) | {v['instances']} | {v['image_offset_cm']:.2f} "
                          f"| {v['draw_scatter_cm']:.2f} | {v['image_share']:.2f} | {rot} |")
     if visibility:
-        L += ["", "Where the missing part is (`--per-draw`): visible = visib_fract >= 0.9 and bbox_obj inside the "
-              "image; cut = under 0.9 with bbox_obj leaving the image (the border hides it); hidden = under 0.9 "
-              "inside it (other objects hide it); edge = at least 0.9 with bbox_obj leaving it. Medians, rotation "
+        at = f"{PARTIAL_VISIB_FRACT:g}"
+        L += ["", f"Where the missing part is (`--per-draw`): visible = visib_fract >= {at} and bbox_obj inside the "
+              f"image; cut = under {at} with bbox_obj leaving the image (the border hides it); hidden = under {at} "
+              f"inside it (other objects hide it); edge = at least {at} with bbox_obj leaving it. Medians, rotation "
               "(deg) / translation (cm), and the last over the start.", "",
               "| Renderer | Material | group | draws (instances) | start | last | last / start |",
               "|---|---|---|---|---|---|---|"]
