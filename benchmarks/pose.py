@@ -55,6 +55,7 @@ from nerfpose.pose.detections import load_inputs  # noqa: E402
 from nerfpose.pose.ensemble import load_refiners  # noqa: E402
 from nerfpose.pose.errors import PoseInputError  # noqa: E402
 from nerfpose.pose.hypotheses import N_COARSE_ROTATIONS, rotation_angles_deg  # noqa: E402
+from nerfpose.pose.mirror import mirror_symmetric_objects  # noqa: E402
 from nerfpose.pose.estimation import PoseEstimator, estimate_dataset  # noqa: E402
 from nerfpose.pose.render_input import layout_of  # noqa: E402
 from nerfpose.pose.renderers import load_renderers  # noqa: E402
@@ -297,11 +298,12 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
 
 
 def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str, out_dir: Path,
-             families: dict[int, str], nerf_root: str | None, device: str, pose_hypotheses: int = 1) -> dict:
+             families: dict[int, str], nerf_root: str | None, device: str, pose_hypotheses: int = 1,
+             mirror_average: bool = False) -> dict:
     csv = out_dir / f"results_{renderer}.csv"
     t0 = time.perf_counter()
     s = estimate_dataset(dataset, split, renderer, coarse, refiner, str(csv), nerf_root=nerf_root,
-                         device=device, progress=False, pose_hypotheses=pose_hypotheses)
+                         device=device, progress=False, pose_hypotheses=pose_hypotheses, mirror_average=mirror_average)
     wall = time.perf_counter() - t0
     ev = run_eval(str(csv), dataset, out_dir=str(out_dir / f"eval_{renderer}"), split=split, echo=False)
     per_fam: dict[str, dict] = {}
@@ -332,6 +334,9 @@ def markdown(res: dict) -> str:
           + (f" (nerf rows: `{res['nerf_refiner']}`)" if res.get("nerf_refiner") not in (None, res["refiner"]) else ""), ""]
     if res["split"] != "test":
         L += [f"Note: split `{res['split']}` is not held out: networks trained here (or by default) saw these images.", ""]
+    if res.get("mirror_average"):
+        L += ["The refiner's updates are averaged with the mirrored crops' (`--mirror-average`) for objects "
+              + ", ".join(map(str, res["mirror_average"])) + ".", ""]
     if res.get("scenes"):
         L += [f"Part (a) on scenes {' '.join(map(str, res['scenes']))} of the split only.", ""]
     steps = " / ".join(str(i) for i in range(res.get("iterations", 3) + 1))
@@ -441,6 +446,9 @@ def main(argv=None) -> int:
                          "depth and rotation errors into the image's offset and the draws' scatter "
                          "(fixed_point_split), and each family's draws into visible / cut / hidden / edge "
                          "(visibility_split)")
+    ap.add_argument("--mirror-average", action="store_true",
+                    help="refiner: average each update with the mirrored crops' for objects with a mirror plane "
+                         "(nerfpose/pose/mirror.py; `nerfpose pose estimate --mirror-average`)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch CPU threads (default 1: on a shared 2-core machine 2 threads measured 6-8x slower)")
     ap.add_argument("--device", default="cpu")
@@ -497,7 +505,7 @@ def main(argv=None) -> int:
     res = {"dataset": args.dataset, "split": split, "scenes": args.scenes, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": " + ".join(refiner), "nerf_refiner": " + ".join(nerf_refiner),
            "families": {str(k): v for k, v in families.items()}, "parts": sorted(parts), "pose_hypotheses": args.pose_hypotheses,
-           "iterations": args.iterations,
+           "iterations": args.iterations, "mirror_average": [],
            "training": [training_cost(c) for c in dict.fromkeys((coarse, *refiner, *nerf_refiner)) if c],
            "renderers": {}}
     inputs = load_inputs(args.dataset, split)
@@ -505,6 +513,8 @@ def main(argv=None) -> int:
     obj_ids = sorted({g.obj_id for r in inputs.images.values() for g in r.gt})
     syms = {o: symmetry_matrices(info[o], 0.01) for o in obj_ids}
     points = {o: read_model_points(args.dataset, o) for o in obj_ids}
+    if args.mirror_average:
+        res["mirror_average"] = sorted(o for o, ok in mirror_symmetric_objects(args.dataset, obj_ids).items() if ok)
     ck_c = load_pose_checkpoint(coarse, args.device, head="coarse") if coarse else None
     for r in args.renderers.split(","):
         t0 = time.perf_counter()
@@ -516,7 +526,7 @@ def main(argv=None) -> int:
             continue
         refiner_r = nerf_refiner if r == "nerf" else refiner
         ck_r = load_refiners(refiner_r, args.device)
-        est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points)
+        est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points, mirror_average=res["mirror_average"])
         scene_ids = None if args.scenes is None else set(args.scenes)
         draws_r: list | None = [] if args.per_draw else None
         rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, args.iterations,
@@ -528,7 +538,7 @@ def main(argv=None) -> int:
             rr["refiner_alone"]["visibility"] = visibility_split(draws_r, families)
         if "b" in parts:
             rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device,
-                                      args.pose_hypotheses)
+                                      args.pose_hypotheses, args.mirror_average)
         rr["wall_s"] = time.perf_counter() - t0
         res["renderers"][r] = rr
         print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)

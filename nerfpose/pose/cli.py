@@ -362,6 +362,10 @@ def add_estimate_parser(subparsers) -> None:
     p.add_argument("--pose-hypotheses", type=int, default=1, metavar="K",
                    help="refine the K best coarse hypotheses and keep the one the coarse network scores highest "
                         "after refinement (MegaPose's n_pose_hypotheses; default 1, the best hypothesis only)")
+    p.add_argument("--mirror-average", action="store_true",
+                   help="refiner: average each update with the one for the left-right mirrored crops, for every "
+                        "object whose model has a mirror plane (checked per object; others are refined plainly); "
+                        "two network passes per iteration")
     p.add_argument("--detections", default="gt", metavar="gt|FILE",
                    help="'gt' (bbox_visib of annotated objects with visib_fract > 0) or a BOP/COCO detections JSON")
     p.add_argument("--init-poses", default=None, metavar="CSV",
@@ -394,11 +398,15 @@ def run_estimate_cli(args) -> int:
         s = estimate_dataset(args.dataset, args.split, args.renderer, args.coarse, args.refiner, args.out,
                              iterations=args.iterations, detections=args.detections, init_poses=args.init_poses,
                              viz_dir=args.viz, nerf_root=args.nerf_root, device=args.device,
-                             progress=not args.quiet, pose_hypotheses=args.pose_hypotheses)
+                             progress=not args.quiet, pose_hypotheses=args.pose_hypotheses,
+                             mirror_average=args.mirror_average)
     except PoseInputError as exc:
         print(f"nerfpose pose estimate: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     m = s["mean_per_object"]
+    if s["mirror_skipped"]:
+        print(f"nerfpose pose estimate: --mirror-average: objects {', '.join(map(str, s['mirror_skipped']))} "
+              "have no mirror plane and were refined without it", file=sys.stderr)
     if not args.quiet:
         print(f"{s['out']}: {s['n_estimates']} estimates in {s['n_images']} images ({s['renderer']} renderer, "
               f"{s['device']}); per object {m['total_s']:.3f} s (render {m['render_s']:.3f} s, "

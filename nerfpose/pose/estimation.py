@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from . import crops, hypotheses
+from . import crops, hypotheses, mirror
 from .checkpoint import PoseCheckpoint, check_checkpoints
 from .errors import PoseInputError
 from .render_input import render_input, render_input_hwc, to_chw
@@ -76,12 +76,15 @@ class PoseEstimator:
     when omitted they are taken from the renderer's mesh (``renderer.mesh.vertices``).
     ``symmetries``: obj_id → (S, 4, 4) symmetry transforms (identity included), used to keep
     the ``pose_hypotheses`` refined hypotheses distinct; an object without an entry has none.
+    ``mirror_average``: the object ids whose refiner updates are the mean of the update and the
+    one for the mirrored inputs (``mirror.py``; only valid for objects with a mirror plane,
+    ``mirror_symmetric_objects``); every refiner iteration then costs two network passes.
     """
 
     def __init__(self, coarse: PoseCheckpoint | None, refiner: PoseCheckpoint, renderers: dict,
                  iterations: int = 3, points: dict[int, np.ndarray] | None = None,
                  batch_size: int = 104, max_points: int = 2000, seed: int = 0, pose_hypotheses: int = 1,
-                 symmetries: dict[int, np.ndarray] | None = None):
+                 symmetries: dict[int, np.ndarray] | None = None, mirror_average=()):
         check_checkpoints(coarse, refiner)
         if int(iterations) < 0:
             raise ValueError(f"iterations: expected >= 0, got {iterations}")
@@ -92,6 +95,10 @@ class PoseEstimator:
         self.iterations, self.batch_size = int(iterations), int(batch_size)
         self.pose_hypotheses = int(pose_hypotheses)
         self.symmetries = {int(o): np.asarray(S, dtype=np.float64) for o, S in (symmetries or {}).items()}
+        self.mirror_average = {int(o) for o in mirror_average}
+        if self.mirror_average and int(getattr(refiner.network, "render_views", 1)) != 1:
+            raise PoseInputError(f"mirror average: the refiner sees {refiner.network.render_views} rendered views; "
+                                 "the mirror applies to a refiner of one view")
         self.device = next(refiner.network.parameters()).device
         rng = np.random.default_rng(seed)
         self.points: dict[int, np.ndarray] = {}
@@ -204,7 +211,12 @@ class PoseEstimator:
             rendered = self._refiner_input(obj_id, K_crop, T, tm)
             if ck.train_config.get("border_mask", False):  # as the refiner was trained (TrainConfig)
                 rendered = rendered * crops.image_coverage(K[None], K_crop, w, h, (image.shape[-1], image.shape[-2]))
-            out = self._network(ck, observed, rendered, tm)
+            if int(obj_id) in self.mirror_average:  # both passes in one batch, then their mean
+                obs_m, ren_m = mirror.mirror_inputs(observed, rendered, ck.render_channels)
+                out = self._network(ck, torch.cat([observed, obs_m]), torch.cat([rendered, ren_m]), tm)
+                out = 0.5 * (out[:1] + mirror.unmirror_output(out[1:]))
+            else:
+                out = self._network(ck, observed, rendered, tm)
             T_new = apply_refiner_update(torch.from_numpy(T), torch.from_numpy(K_crop), out.double().cpu())
             T = T_new.numpy().copy()  # detached: the next iteration starts from plain numbers
             if trace is not None:
@@ -272,7 +284,7 @@ def _silhouettes(renderers: dict, K: np.ndarray, poses: list[tuple[int, np.ndarr
 def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str | None, refiner: str | list[str],
                      out_csv: str, iterations: int = 3, detections: str = "gt", init_poses: str | None = None,
                      viz_dir: str | None = None, nerf_root: str | None = None, device: str = "auto",
-                     progress: bool = True, pose_hypotheses: int = 1) -> dict:
+                     progress: bool = True, pose_hypotheses: int = 1, mirror_average: bool = False) -> dict:
     """Estimate every target of ``<dataset>/<split>`` and write a BOP19 results CSV.
 
     Every input is checked first (dataset index and split, detections or initial poses,
@@ -280,7 +292,10 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     written. ``refiner`` is one checkpoint or several, whose updates are averaged
     (``ensemble.load_refiners``). The CSV is written to a temporary name and renamed at the
     end. ``time`` is, per image as BOP defines it, the seconds spent estimating all of that
-    image's objects (image decoding excluded). Returns a summary with the mean per-object timings.
+    image's objects (image decoding excluded). With ``mirror_average`` the refiner's updates of
+    every object whose model has a mirror plane are averaged with the mirrored inputs' (``mirror.py``);
+    the summary lists those objects (``mirror_average``) and the others (``mirror_skipped``).
+    Returns a summary with the mean per-object timings.
     """
     from pathlib import Path
 
@@ -325,11 +340,16 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
         viz_ids = sorted(set(obj_ids) | {g.obj_id for r in inputs.images.values() for g in r.gt})
         viz_renderers = renderers if renderer_kind == "mesh" and set(viz_ids) <= set(obj_ids) \
             else load_renderers(dataset, "mesh", viz_ids)
+    mirrored: dict[int, bool] = {}
+    if mirror_average:
+        from .mirror import mirror_symmetric_objects
+        mirrored = mirror_symmetric_objects(dataset, obj_ids)
     out_csv = Path(out_csv)
     if out_csv.exists() and out_csv.is_dir():
         raise PoseInputError(f"--out {out_csv}: is a folder, expected a results CSV path")
     estimator = PoseEstimator(ck_coarse, ck_refiner, renderers, iterations=iterations, points=points,
-                              pose_hypotheses=pose_hypotheses, symmetries=symmetries)
+                              pose_hypotheses=pose_hypotheses, symmetries=symmetries,
+                              mirror_average=[o for o, ok in mirrored.items() if ok])
 
     # ---- work, object by object (one progress bar each), timed per image
     from tqdm import tqdm
@@ -387,4 +407,6 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
                              for t, _, _, tm in results], "device": str(dev), "renderer": renderer_kind,
             "refiner_step": ck_refiner.step, "refiners": ck_refiner.extra.get("members") or [{"path": str(ck_refiner.path), "step": ck_refiner.step}],
             "coarse_step": ck_coarse.step if ck_coarse else None,
-            "pose_hypotheses": int(pose_hypotheses)}
+            "pose_hypotheses": int(pose_hypotheses),
+            "mirror_average": sorted(o for o, ok in mirrored.items() if ok),
+            "mirror_skipped": sorted(o for o, ok in mirrored.items() if not ok)}

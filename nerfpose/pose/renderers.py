@@ -168,6 +168,23 @@ def _checked_checkpoint(index: DatasetIndex, obj_id: int, nerf_root: Path) -> di
     return payload
 
 
+def load_meshes(dataset_root: str | Path, obj_ids=None) -> dict[int, trimesh.Trimesh]:
+    """``{object id: mesh}`` (metres, object frame) of a dataset's objects, each checked against
+    the index as ``load_renderers`` checks it; a problem is a one-line PoseInputError."""
+    try:
+        index = DatasetIndex.load(dataset_root)
+    except DatasetError as exc:
+        raise PoseInputError(str(exc)) from None
+    paths = {i: _checked_model(index, i) for i in _object_ids(index, obj_ids)}
+    out = {}
+    for i, p in paths.items():
+        try:
+            out[i] = load_bop_model(p)
+        except ValueError as exc:
+            raise PoseInputError(f"object {i}: {exc}") from None
+    return out
+
+
 def load_renderers(dataset_root: str | Path, kind: str, obj_ids=None, nerf_root: str | Path | None = None,
                    device: str = "auto") -> dict[int, object]:
     """``{object id: renderer}`` for the objects of a dataset (all of them when obj_ids is None).
