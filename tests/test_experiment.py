@@ -46,7 +46,7 @@ def tiny_experiment() -> dict:
                        "finetune": {"split": "train_pbr", "renderer": "nerf", "coarse_steps": 1, "refiner_steps": 1,
                                     "loss_scale": "balanced", "rotation_weight": 2.0},
                        "nerf": {"steps": 2}, "pose": {"backbone": "narrow", "crop": [32, 24], "batch_size": 2, "iterations": 1,
-                                "pose_hypotheses": 2},
+                                "pose_hypotheses": 2, "mirror_average": True},
                        "overlay_images": 2},
     }
 
@@ -76,8 +76,9 @@ def test_every_artefact_exists_and_every_cell_is_computed_from_the_results(refer
     assert [c["name"] for c in report["configurations"]] == list(CONFIGS)
     assert report["test_objects"] == {"11": "glass/tinted", "12": "metal/brushed_aluminium"}
     md = (out / "experiment.md").read_text()
-    for slug in SLUGS:  # the manifest's pose_hypotheses reached every estimate
-        assert "--pose-hypotheses 2" in (out / "logs" / f"estimate_{slug}.log").read_text().splitlines()[0]
+    for slug in SLUGS:  # the manifest's pose_hypotheses and mirror_average reached every estimate
+        command = (out / "logs" / f"estimate_{slug}.log").read_text().splitlines()[0]
+        assert "--pose-hypotheses 2" in command and "--mirror-average" in command
     for cfg, slug in zip(CONFIGS, SLUGS):
         csv = out / "results" / f"{slug}.csv"
         assert csv.is_file() and len(csv.read_text().splitlines()) > 1

@@ -92,6 +92,9 @@ class PoseSpec:
     iterations: int = field(default=3, metadata={"ge": 0})  # refiner iterations at test time
     # coarse hypotheses refined at test time, the best rescored kept (pose estimate --pose-hypotheses)
     pose_hypotheses: int = field(default=1, metadata={"ge": 1, "le": 104})
+    # refiner updates averaged with the mirrored crops' for objects with a mirror plane
+    # (pose estimate --mirror-average; nerfpose/pose/mirror.py)
+    mirror_average: bool = False
     lr: float = field(default=1e-4, metadata={"gt": 0.0})  # Adam, after warm-up (pose train --lr)
     device: str = "auto"
     # torch CPU threads of the pose steps (None: torch's default); on a shared 2-core machine one

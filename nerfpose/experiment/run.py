@@ -154,6 +154,8 @@ def _estimate(out: Path, dataset: Path, cfg_name: str, renderer: str, coarse: st
         cmd += ["--threads", str(exp.pose.threads)]
     if exp.pose.pose_hypotheses != 1:
         cmd += ["--pose-hypotheses", str(exp.pose.pose_hypotheses)]
+    if exp.pose.mirror_average:
+        cmd += ["--mirror-average"]
     if exp.overlay_images:
         cmd += ["--viz", str(viz)]
     _run_child(cmd, out / "logs" / f"estimate_{slug}.log", f"estimate_{slug}")
@@ -226,6 +228,8 @@ def experiment_steps(manifest_path: Path, manifest, exp: ExperimentSpec, out: Pa
                   "iterations": exp.pose.iterations, "split": exp.test_split, "overlay": exp.overlay_images > 0}
         if exp.pose.pose_hypotheses != 1:  # unset stays out of the key: older experiment folders stay up to date
             inputs["pose_hypotheses"] = exp.pose.pose_hypotheses
+        if exp.pose.mirror_average:  # likewise
+            inputs["mirror_average"] = True
         if renderer == "nerf":
             inputs["nerf"] = k_nerf
         coarse, refiner = (str(out / "runs" / f"{trained}_{net}" / "checkpoint.pt") for net in NETWORKS)
