@@ -517,3 +517,67 @@ def test_cli_partial_repeat_is_saved_fixed_on_resume_and_not_inherited(data, tmp
     old = TrainConfig().to_dict()
     del old["partial_repeat"]  # a run written before the option existed
     assert TrainConfig.from_dict(old).partial_repeat == 1
+
+
+def test_mirror_augment_trains_on_mirrored_pairs_with_their_updates_mapped_back(data):
+    """--mirror-augment 1: the network sees each pair mirrored (mirror.py) and the pose moves by
+    its output mapped back: a run without mirroring whose network answered with those mapped-back
+    outputs ends at the same poses with the same loss, and saw the unmirrored pairs."""
+    from nerfpose.pose.mirror import mirror_inputs, unmirror_output
+
+    root, samples, renderers = data
+    mirrored = PoseTrainer(_config(root, mirror_augment=1.0, refiner_iterations=2, seed=3), samples, renderers)
+    plain = PoseTrainer(_config(root, refiner_iterations=2, seed=3), samples, renderers)
+    assert mirrored.mirror_objects == set(samples.obj_ids)  # the smoke build's objects all have a mirror plane
+    idx = plain.next_indices()
+    batch = plain.batch_inputs(idx, augment=False)
+    T0 = plain.perturbed_starts(idx, batch["T_gt"])
+    seen_m, outs, seen = [], [], []
+
+    def record(module, x, y):
+        seen_m.append(x)
+        outs.append(y.detach())
+
+    def answer(module, x, y):  # returned, it replaces the network's own output
+        seen.append(x)
+        return unmirror_output(outs[len(seen) - 1])
+
+    hook = mirrored.network.register_forward_hook(record)
+    loss_m, T_m = mirrored.refine(batch, T0, StepTimer(), mirror=True)
+    hook.remove()
+    hook = plain.network.register_forward_hook(answer)
+    loss_p, T_p = plain.refine(batch, T0, StepTimer(), mirror=True)  # mirror_augment 0: never mirrors
+    hook.remove()
+    assert len(seen) == len(seen_m) == 2
+    for (obs, rend), (obs_m, rend_m) in zip(seen, seen_m):
+        want = mirror_inputs(obs, rend, plain.network.render_channels)
+        torch.testing.assert_close(obs_m, want[0], rtol=0, atol=0)
+        torch.testing.assert_close(rend_m, want[1], rtol=0, atol=0)
+    np.testing.assert_allclose(T_m, T_p, rtol=0, atol=1e-12)
+    assert abs(float(loss_m.detach()) - float(loss_p.detach())) < 1e-9
+    with pytest.raises(Exception, match="--mirror-augment 1.5"):
+        _config(root, mirror_augment=1.5).validate()
+    with pytest.raises(Exception, match="--mirror-augment"):
+        _config(root, mirror_augment=0.5, stage="coarse").validate()
+
+
+def test_cli_mirror_augment_is_saved_fixed_on_resume_and_resumes_exactly(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--stage", "refiner", "--renderer", "mesh", "--backbone",
+              "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet", "--seed", "4"]
+    assert main(common + ["--out", str(tmp_path / "whole"), "--mirror-augment", "0.5", "--steps", "3"]) == 0
+    assert read_pose_payload(tmp_path / "whole")["train_config"]["mirror_augment"] == 0.5
+    assert main(common + ["--out", str(tmp_path / "cut"), "--mirror-augment", "0.5", "--steps", "1"]) == 0
+    capsys.readouterr()
+    assert main(common + ["--out", str(tmp_path / "cut"), "--resume", "--mirror-augment", "0.2", "--steps", "3"]) == 2
+    assert "--mirror-augment 0.2 (the run's: 0.5)" in capsys.readouterr().err
+    assert main(common + ["--out", str(tmp_path / "cut"), "--resume", "--steps", "3"]) == 0
+    whole = read_pose_payload(tmp_path / "whole")["network"]
+    cut = read_pose_payload(tmp_path / "cut")["network"]
+    for k in whole:  # the mirror draws resume with the rest of the state
+        torch.testing.assert_close(cut[k], whole[k], rtol=0, atol=0)
+    assert main(common + ["--init", str(tmp_path / "whole"), "--steps", "1", "--out", str(tmp_path / "ft")]) == 0
+    assert read_pose_payload(tmp_path / "ft")["train_config"]["mirror_augment"] == 0.0
+    old = TrainConfig().to_dict()
+    del old["mirror_augment"]  # a run written before the option existed
+    assert TrainConfig.from_dict(old).mirror_augment == 0.0

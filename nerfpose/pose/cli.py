@@ -10,7 +10,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py, est
                         [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|balanced|metres] [--rotation-weight W]
                         [--render-input rgb|rgb+alpha|rgb+normals] [--no-stem-pool]
                         [--render-views 1|3|5] [--view-angle DEG] [--noise-ramp STEPS] [--noise-ramp-start F]
-                        [--partial-repeat K]
+                        [--partial-repeat K] [--mirror-augment P]
     nerfpose pose soup --out RUN CKPT CKPT [CKPT ...]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
@@ -115,6 +115,9 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--partial-repeat", type=int, default=None, metavar="K",
                    help="show each sample under 0.9 visible (cut by the image border or hidden by other objects) "
                    "K times an epoch, the others once (default 1; not taken from an --init run)")
+    p.add_argument("--mirror-augment", type=float, default=None, metavar="P",
+                   help="refiner: mirror each sample's crop pair left-right with probability P, its update mapped "
+                   "back (mirror.py), for objects whose model has a mirror plane (default 0; not taken from an --init run)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--strong-augment", action="store_true",
@@ -134,7 +137,7 @@ def _error(msg: str) -> int:
 _RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "lr", "seed", "warmup_steps",
                                              "checkpoint_every", "source", "synthetic_fraction", "loss_scale",
                                              "rotation_weight", "xy_output_scale", "render_input", "render_views",
-                                             "weight_decay", "partial_repeat")},
+                                             "weight_decay", "partial_repeat", "mirror_augment")},
                  "noise_ramp": "noise_ramp_steps", "noise_ramp_start": "noise_ramp_start",
                  "crop": "crop_size", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
 
@@ -172,6 +175,7 @@ def train_config_from_args(args):
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
                  "lr_decay_steps": args.lr_decay_steps, "lr_decay": args.lr_decay,
                  "weight_decay": args.weight_decay, "partial_repeat": args.partial_repeat,
+                 "mirror_augment": args.mirror_augment,
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
                  "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,
@@ -307,8 +311,17 @@ def prepare_training(args):
                                 seed=cfg.seed)
     renderers = load_renderers(cfg.dataset, cfg.renderer, obj_ids=samples.obj_ids, nerf_root=cfg.nerf_root,
                                device=cfg.device)
+    mirror_objects = None
+    if cfg.mirror_augment:  # from the models, so that NeRF-rendered training checks them too
+        from .mirror import mirror_symmetric_objects
+
+        found = mirror_symmetric_objects(cfg.dataset, samples.obj_ids)
+        mirror_objects = [o for o, ok in found.items() if ok]
+        if len(mirror_objects) < len(found) and not args.quiet:
+            print(f"pose train: --mirror-augment: objects {', '.join(str(o) for o, ok in found.items() if not ok)} have "
+                  "no mirror plane and are never mirrored", file=sys.stderr)
     trainer = PoseTrainer(cfg, samples, renderers, network=network,
-                          init_from=str(Path(args.init).resolve()) if args.init else None)
+                          init_from=str(Path(args.init).resolve()) if args.init else None, mirror_objects=mirror_objects)
     if args.resume:
         trainer.load_resume(ckpt)
     return trainer, run

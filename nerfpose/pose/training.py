@@ -57,6 +57,7 @@ from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device,
 from .crops import crop_cameras, crop_images, image_coverage, project_boxes
 from .errors import PoseInputError
 from .hypotheses import coarse_rotations, initial_poses, rotation_angles_deg  # noqa: F401 (re-exported)
+from .mirror import mirror_inputs, unmirror_output
 from .losses import coarse_loss, refiner_loss, symmetric_point_distance, symmetric_truths
 from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
 from .render_input import RENDER_INPUTS, layout_of, render_input_hwc, to_chw
@@ -121,6 +122,9 @@ class TrainConfig:
     border_mask: bool = False                   # refiner: blank the render where its crop lies beyond the
                                                 # observed image's border, as the observed crop is there, so a
                                                 # cut object is cut alike in both (crops.image_coverage)
+    mirror_augment: float = 0.0                 # refiner: the probability that a sample's crop pair is mirrored
+                                                # left-right (mirror.py: its update mapped back), objects with a
+                                                # mirror plane only; 0: never, as every run before it
     xy_output_scale: float | None = None        # a new refiner's crop pixels per raw xy output (networks.py);
                                                 # None: crop width / 6.4 (10 at 64 px); 1 before it existed
     # coarse
@@ -202,6 +206,10 @@ class TrainConfig:
             raise PoseInputError(f"--partial-repeat {self.partial_repeat}: expected a count >= 1 (1: every sample once)")
         if self.border_mask and self.stage != "refiner":
             raise PoseInputError("--border-mask: only the refiner's renders are blanked beyond the image border")
+        if not 0.0 <= self.mirror_augment <= 1.0:
+            raise PoseInputError(f"--mirror-augment {self.mirror_augment}: expected a probability in [0, 1]")
+        if self.mirror_augment and (self.stage != "refiner" or self.render_views != 1):
+            raise PoseInputError("--mirror-augment: only a refiner that sees one rendered view is trained on mirrored pairs")
         if self.noise_ramp_steps and self.stage != "refiner":
             raise PoseInputError("--noise-ramp: only the refiner's inputs are perturbed")
         if any(int(s) != s or s < 1 for s in self.lr_decay_steps) or list(self.lr_decay_steps) != sorted(set(self.lr_decay_steps)):
@@ -409,7 +417,9 @@ class PoseTrainer:
     """Trains one PoseNetwork (``cfg.stage``) on ``samples`` with ``renderers`` ({obj id: renderer})."""
 
     def __init__(self, cfg: TrainConfig, samples: PoseObjectSamples, renderers: dict, network: PoseNetwork | None = None,
-                 init_from: str | None = None):
+                 init_from: str | None = None, mirror_objects=None):
+        """``mirror_objects``: the object ids with a mirror plane, which ``cfg.mirror_augment`` may
+        mirror (default: found from the renderers' meshes, ``mirror.mirror_plane``)."""
         cfg.validate()
         self.cfg = cfg
         self.samples = samples
@@ -428,6 +438,11 @@ class PoseTrainer:
         self.optimizer = make_optimizer(self.network, cfg)
         self.rng = np.random.default_rng(cfg.seed)
         self.aug_gen = torch.Generator().manual_seed(cfg.seed + 1)
+        # its own stream, so that a run without mirroring draws what every earlier run drew
+        self.mirror_rng = np.random.default_rng([cfg.seed, 3])
+        self.mirror_objects: set[int] = set()
+        if cfg.mirror_augment:
+            self.mirror_objects = self._mirror_objects(mirror_objects)
         self.step = 0
         self.epoch = 0
         self.epoch_items = epoch_items(samples, cfg.partial_repeat)
@@ -450,6 +465,21 @@ class PoseTrainer:
             flat = np.repeat(T_gt, cfg.perturbation_pool, axis=0)
             self.pool = perturb_poses(flat, pool_rng, cfg.rot_noise_deg, cfg.xy_noise_m, cfg.depth_noise
                                       ).reshape(len(samples), cfg.perturbation_pool, 4, 4)
+
+    def _mirror_objects(self, given) -> set[int]:
+        if given is not None:
+            return {int(o) for o in given}
+        from .mirror import mirror_plane
+
+        out = set()
+        for o in self.samples.obj_ids:
+            mesh = getattr(self.renderers.get(o), "mesh", None)
+            if mesh is None:
+                raise PoseInputError(f"--mirror-augment: object {o}'s renderer has no mesh to check for a mirror plane "
+                                     "(pass mirror_objects)")
+            if mirror_plane(mesh) is not None:
+                out.add(int(o))
+        return out
 
     # sampling ---------------------------------------------------------------------------------
     def next_indices(self, n: int | None = None) -> list[int]:
@@ -507,8 +537,10 @@ class PoseTrainer:
         return crop_images(images, K, K_crop, w, h).to(self.device)
 
     # refiner ----------------------------------------------------------------------------------
-    def refine(self, batch: dict, T_start: np.ndarray, timer: StepTimer, with_loss: bool = True):
-        """``refiner_iterations`` render-and-compare updates from T_start; returns (mean loss or None, T_final)."""
+    def refine(self, batch: dict, T_start: np.ndarray, timer: StepTimer, with_loss: bool = True, mirror: bool = False):
+        """``refiner_iterations`` render-and-compare updates from T_start; returns (mean loss or None, T_final).
+        With ``mirror`` (training), each sample of an object in ``mirror_objects`` is mirrored with
+        probability ``mirror_augment``, drawn once for all its iterations."""
         cfg, dev = self.cfg, self.device
         w, h = cfg.crop_size
         K = batch["K"]
@@ -525,6 +557,10 @@ class PoseTrainer:
         T = T_start.copy()
         prev_boxes = batch["boxes"]
         losses = []
+        flip = None
+        if mirror and cfg.mirror_augment:
+            flip = (self.mirror_rng.random(len(T)) < cfg.mirror_augment) & np.isin(batch["obj_ids"], list(self.mirror_objects))
+            flip = torch.as_tensor(flip, device=dev) if flip.any() else None
         for _ in range(cfg.refiner_iterations):
             boxes = np.stack([safe_project_boxes(K[b:b + 1], T[b:b + 1], pts_np[b], prev_boxes[b:b + 1])[0]
                               for b in range(len(T))])
@@ -536,7 +572,13 @@ class PoseTrainer:
             if cfg.border_mask and batch["images"] is not None:
                 rend = self.blank_beyond_border(rend, batch, K_crop)
             timer.lap("render")
-            out = self.network(obs, rend)
+            if flip is not None:  # the mirrored pairs' outputs mapped back, so the loss sees the pose's own update
+                obs_m, rend_m = mirror_inputs(obs, rend, self.network.render_channels)
+                f4 = flip[:, None, None, None]
+                out = self.network(torch.where(f4, obs_m, obs), torch.where(f4, rend_m, rend))
+                out = torch.where(flip[:, None], unmirror_output(out), out)
+            else:
+                out = self.network(obs, rend)
             T_in = torch.as_tensor(T, dtype=torch.float64, device=dev)
             K_crop_t = torch.as_tensor(K_crop, dtype=torch.float64, device=dev)
             if with_loss:
@@ -577,7 +619,7 @@ class PoseTrainer:
 
     def refiner_loss_for(self, idx: list[int], timer: StepTimer, n_synthetic: int = 0) -> torch.Tensor:
         batch = self.batch_inputs(idx, self.cfg.augment, n_synthetic)
-        loss, _ = self.refine(batch, self.perturbed_starts(idx, batch["T_gt"]), timer)
+        loss, _ = self.refine(batch, self.perturbed_starts(idx, batch["T_gt"]), timer, mirror=True)
         return loss
 
     # coarse -----------------------------------------------------------------------------------
@@ -702,6 +744,7 @@ class PoseTrainer:
         return {
             "numpy_rng": json.dumps(self.rng.bit_generator.state),
             "augment_rng": self.aug_gen.get_state(),
+            "mirror_rng": json.dumps(self.mirror_rng.bit_generator.state),
             "torch_rng": torch.get_rng_state(),
             "epoch": self.epoch, "pos": self.pos,
             "perm": torch.as_tensor(self.perm, dtype=torch.int64),
@@ -721,6 +764,8 @@ class PoseTrainer:
         st = payload["extra"]["resume"]
         self.rng.bit_generator.state = json.loads(st["numpy_rng"])
         self.aug_gen.set_state(st["augment_rng"])
+        if "mirror_rng" in st:  # saved before it existed: such a run never mirrored
+            self.mirror_rng.bit_generator.state = json.loads(st["mirror_rng"])
         torch.set_rng_state(st["torch_rng"])
         self.epoch, self.pos = int(st["epoch"]), int(st["pos"])
         self.perm = st["perm"].numpy().copy()
