@@ -105,7 +105,10 @@ main() {
     fi
     # Recorded (session 42): glass 5.03 deg / 0.626 cm, metal 6.77 deg / 0.214 cm after 3 iterations.
     OMP_NUM_THREADS=1 "$BIN/python" benchmarks/pose.py --dataset build/default --refiner "$RUNS/U4_3500" \
-        --renderers mesh --parts a --draws 4 --threads 1
+        --renderers mesh --parts a --draws 4 --threads 1 --out "$RUNS/U4_3500_pose.json"
+    # and with the mirror average (session 48), which the record predates
+    OMP_NUM_THREADS=1 "$BIN/python" benchmarks/pose.py --dataset build/default --refiner "$RUNS/U4_3500" \
+        --renderers mesh --parts a --draws 4 --threads 1 --mirror-average --out "$RUNS/U4_3500_mirror_pose.json"
 }
 
 main "$@"; exit
