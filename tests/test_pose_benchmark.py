@@ -159,3 +159,25 @@ def test_ground_truth_records_carry_the_whole_box_which_holds_the_visible_one(sm
                     cut += 1
                 checked += 1
     assert checked > 0 and cut > 0   # the smoke build's training scenes hold a target cut by the border
+
+
+def test_pose_compare_gives_the_paired_mean_difference_per_family():
+    compare = load_benchmark("pose_compare")
+    families = {1: "glass", 2: "metal"}
+    rng = np.random.default_rng(0)
+    base, other = [], []
+    for inst in range(6):
+        for _ in range(4):
+            obj = 1 + inst % 2
+            e = [float(v) for v in rng.uniform(1, 10, 2)]
+            row = {"scene_id": inst, "im_id": 0, "obj_id": obj}
+            base.append({**row, "errors": [[20.0, 2.0], e]})
+            # glass 1 degree and 0.1 cm better on every draw, metal unchanged
+            other.append({**row, "errors": [[20.0, 2.0], [e[0] - (obj == 1), e[1] - 0.1 * (obj == 1)]]})
+    res = compare.paired_differences(base, other, families)
+    assert res["glass"]["instances"] == res["metal"]["instances"] == 3
+    np.testing.assert_allclose(res["glass"]["rot_deg"], [-1, -1, -1], atol=1e-9)
+    np.testing.assert_allclose(res["glass"]["trans_cm"], [-0.1, -0.1, -0.1], atol=1e-9)
+    np.testing.assert_allclose(res["metal"]["rot_deg"], [0, 0, 0], atol=1e-9)
+    with pytest.raises(ValueError, match="different draws"):
+        compare.paired_differences(base, other[1:] + other[:1], families)
