@@ -342,8 +342,10 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
             else load_renderers(dataset, "mesh", viz_ids)
     mirrored: dict[int, bool] = {}
     if mirror_average:
-        from .mirror import mirror_symmetric_objects
-        mirrored = mirror_symmetric_objects(dataset, obj_ids)
+        from .mirror import mirror_symmetric, mirror_symmetric_objects
+        # the mesh renderers hold the models already: no second read
+        mirrored = (mirror_symmetric({o: r.mesh for o, r in renderers.items()}) if renderer_kind == "mesh"
+                    else mirror_symmetric_objects(dataset, obj_ids))
     out_csv = Path(out_csv)
     if out_csv.exists() and out_csv.is_dir():
         raise PoseInputError(f"--out {out_csv}: is a folder, expected a results CSV path")

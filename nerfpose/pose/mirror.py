@@ -99,4 +99,9 @@ def mirror_symmetric_objects(dataset_root, obj_ids=None, tolerance: float = MIRR
     ``obj_ids`` is None); the models are checked against the index (``renderers.load_meshes``)."""
     from .renderers import load_meshes
 
-    return {i: mirror_plane(m, tolerance) is not None for i, m in load_meshes(dataset_root, obj_ids).items()}
+    return mirror_symmetric(load_meshes(dataset_root, obj_ids), tolerance)
+
+
+def mirror_symmetric(meshes: dict, tolerance: float = MIRROR_TOLERANCE) -> dict[int, bool]:
+    """``{object id: whether its mesh has a mirror plane}`` for ``{object id: trimesh}``."""
+    return {int(i): mirror_plane(m, tolerance) is not None for i, m in meshes.items()}

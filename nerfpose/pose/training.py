@@ -57,7 +57,7 @@ from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device,
 from .crops import crop_cameras, crop_images, image_coverage, project_boxes
 from .errors import PoseInputError
 from .hypotheses import coarse_rotations, initial_poses, rotation_angles_deg  # noqa: F401 (re-exported)
-from .mirror import mirror_inputs, mirror_plane, unmirror_output
+from .mirror import mirror_inputs, mirror_symmetric, unmirror_output
 from .losses import coarse_loss, refiner_loss, symmetric_point_distance, symmetric_truths
 from .networks import BACKBONES, PoseNetwork, default_xy_output_scale
 from .render_input import RENDER_INPUTS, layout_of, render_input_hwc, to_chw
@@ -469,15 +469,12 @@ class PoseTrainer:
     def _mirror_objects(self, given) -> set[int]:
         if given is not None:
             return {int(o) for o in given}
-        out = set()
-        for o in self.samples.obj_ids:
-            mesh = getattr(self.renderers.get(o), "mesh", None)
-            if mesh is None:
-                raise PoseInputError(f"--mirror-augment: object {o}'s renderer has no mesh to check for a mirror plane "
-                                     "(pass mirror_objects)")
-            if mirror_plane(mesh) is not None:
-                out.add(int(o))
-        return out
+        meshes = {o: getattr(self.renderers.get(o), "mesh", None) for o in self.samples.obj_ids}
+        lacking = [o for o, m in meshes.items() if m is None]
+        if lacking:
+            raise PoseInputError(f"--mirror-augment: object {lacking[0]}'s renderer has no mesh to check for a mirror "
+                                 "plane (pass mirror_objects)")
+        return {o for o, ok in mirror_symmetric(meshes).items() if ok}
 
     # sampling ---------------------------------------------------------------------------------
     def next_indices(self, n: int | None = None) -> list[int]:
