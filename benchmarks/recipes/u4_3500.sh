@@ -26,23 +26,8 @@ if [ ! -f build/default/dataset.json ]; then
 fi
 mkdir -p "$RUNS"
 
-train() { OMP_NUM_THREADS=1 "$BIN/nerfpose" pose train --stage refiner --renderer mesh --threads 1 --quiet "$@"; }
-
-# leg RUN STEP DATASET "FIRST_OPTIONS" ["RESUME_OPTIONS"]: train RUN on DATASET to STEP, keep a copy RUN_s<STEP>.
-leg() {
-    local run=$1 step=$2 data=$3 first=$4 again=${5:-}
-    if [ -d "$RUNS/${run}_s$step" ]; then return; fi
-    if [ -d "$RUNS/$run" ] && [ ! -f "$RUNS/$run/checkpoint.pt" ]; then rm -rf "${RUNS:?}/$run"; fi
-    echo "$(date +%T) $run: to step $step" >&2
-    if [ -f "$RUNS/$run/checkpoint.pt" ]; then
-        # shellcheck disable=SC2086  # the option strings are word lists
-        train --dataset "$data" --out "$RUNS/$run" --resume $again --steps "$step" >> "$RUNS/$run.log" 2>&1
-    else
-        # shellcheck disable=SC2086
-        train --dataset "$data" --out "$RUNS/$run" $first --steps "$step" >> "$RUNS/$run.log" 2>&1
-    fi
-    cp -r "$RUNS/$run" "$RUNS/${run}_s$step"
-}
+# shellcheck source=lib.sh
+. benchmarks/recipes/lib.sh
 
 build_big() {
     # The 1200 training scenes and the 30-scene val split of sessions 41-42, into a copy of build/default
@@ -63,12 +48,12 @@ W05="--backbone resnet18 --crop 64 48 --batch-size 16 --lr 3e-4 --warmup-steps 5
 parent() {
     # W05_s1600 is a check, not a parent: recorded (session 37) 14.8 deg / 1.46 cm, 18.5 deg / 0.73 cm
     # on the record's machine type (see the header for another CPU).
-    leg W05 1600 build/default "$W05"
-    leg W05 10000 build/default "$W05"
+    leg mesh W05 1600 build/default "$W05"
+    leg mesh W05 10000 build/default "$W05"
     if [ ! -f "$RUNS/W05d/checkpoint.pt" ] && [ ! -d "$RUNS/W05d_s21600" ]; then
         rm -rf "${RUNS:?}/W05d" && cp -r "$RUNS/W05_s10000" "$RUNS/W05d"
     fi
-    leg W05d 21600 build/default "" "--lr-decay-steps 10000"
+    leg mesh W05d 21600 build/default "" "--lr-decay-steps 10000"
 }
 
 nerfs() {
@@ -92,11 +77,11 @@ main() {
         --source scenes"
     F12="$FT --lr 3e-5"                                            # F12, F12c
     F12H="$FT --lr 1e-4 --lr-decay-steps 2000 --lr-decay 0.1"      # F12h, F12d
-    leg F12 3500 build/big "$F12 --seed 21" & a=$!
-    leg F12h 3500 build/big "$F12H --seed 22" & b=$!
+    leg mesh F12 3500 build/big "$F12 --seed 21" & a=$!
+    leg mesh F12h 3500 build/big "$F12H --seed 22" & b=$!
     wait "$a"; wait "$b"
-    leg F12c 3500 build/big "$F12 --seed 23" & a=$!
-    leg F12d 3500 build/big "$F12H --seed 24" & b=$!
+    leg mesh F12c 3500 build/big "$F12 --seed 23" & a=$!
+    leg mesh F12d 3500 build/big "$F12H --seed 24" & b=$!
     wait "$a"; wait "$b"
 
     if [ ! -f "$RUNS/U4_3500/checkpoint.pt" ]; then
@@ -104,11 +89,9 @@ main() {
             "$RUNS/F12_s3500" "$RUNS/F12h_s3500" "$RUNS/F12c_s3500" "$RUNS/F12d_s3500"
     fi
     # Recorded (session 42): glass 5.03 deg / 0.626 cm, metal 6.77 deg / 0.214 cm after 3 iterations.
-    OMP_NUM_THREADS=1 "$BIN/python" benchmarks/pose.py --dataset build/default --refiner "$RUNS/U4_3500" \
-        --renderers mesh --parts a --draws 4 --threads 1 --out "$RUNS/U4_3500_pose.json"
+    bench_a "$RUNS/U4_3500" "$RUNS/U4_3500_pose.json" mesh
     # and with the mirror average (session 48), which the record predates
-    OMP_NUM_THREADS=1 "$BIN/python" benchmarks/pose.py --dataset build/default --refiner "$RUNS/U4_3500" \
-        --renderers mesh --parts a --draws 4 --threads 1 --mirror-average --out "$RUNS/U4_3500_mirror_pose.json"
+    bench_a "$RUNS/U4_3500" "$RUNS/U4_3500_mirror_pose.json" mesh --mirror-average
 }
 
 main "$@"; exit
