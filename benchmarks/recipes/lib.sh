@@ -28,10 +28,10 @@ leg() {
     cp -r "$RUNS/$run" "$RUNS/${run}_s$step"
 }
 
-# bench_a RUN OUT.json [RENDERER] [OPTIONS...]: benchmark (a) of RUN on build/default's `test`, the
+# bench_a RUN OUT.json RENDERER [OPTIONS...]: benchmark (a) of RUN on build/default's `test`, the
 # benchmark's 4 draws, one thread, per-draw errors kept for benchmarks/pose_compare.py.
 bench_a() {
-    local run=$1 out=$2 renderer=${3:-mesh}; shift 3 || shift $#
+    local run=$1 out=$2 renderer=$3; shift 3
     local nerf=()
     if [ "$renderer" = nerf ]; then nerf=(--nerf-refiner "$run"); fi
     OMP_NUM_THREADS=1 "$BIN/python" benchmarks/pose.py --dataset build/default --refiner "$run" "${nerf[@]}" \

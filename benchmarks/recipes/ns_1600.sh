@@ -6,9 +6,9 @@
 #     bash benchmarks/recipes/u4_3500.sh && bash benchmarks/recipes/ns_1600.sh [RUNS]
 #
 # Needs U4_3500 (benchmarks/recipes/u4_3500.sh) and the objects' NeRFs in build/default/nerf (the
-# same recipe trains them). Cost on 2 cores: the two fine-tunes side by side, about 2.1 s per step
-# each (NeRF render 1.1 s, network 1.15 s; session 44), so 1600 steps in about 56 min; the two
-# benchmarks about 5 min each. Resumable like u4_3500.sh.
+# same recipe trains them). Cost on 2 cores: the two fine-tunes side by side, 1.2-2.1 s per step each
+# by machine (session 49: 1600 steps in 31 min; session 44: 56 min), then the two benchmarks,
+# 1-2.5 min each. Resumable like u4_3500.sh.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
