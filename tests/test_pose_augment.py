@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
-from nerfpose.pose.augment import AugmentConfig, augment_images, occlude_images
+from nerfpose.pose.augment import AugmentConfig, augment_images, occlude_images, truncate_images
 
 
 def _images(n=4, h=24, w=32, seed=0):
@@ -64,3 +65,44 @@ def test_occluding_patch_stays_in_the_box_and_comes_from_another_image():
         others = [j for j in range(3) if j != i]
         assert any(torch.equal(out[i][:, changed], images[j][:, changed]) for j in others)
     assert occlude_images(images, boxes, torch.Generator(), AugmentConfig()) is images  # off by default
+
+
+def test_truncation_zeroes_the_image_beyond_a_line_through_the_box():
+    images = _images(n=40, h=40, w=50) + 0.01  # no pixel is 0 before the cut
+    boxes = np.array([[10.0, 5.0, 30.0, 25.0], [0.0, 0.0, 50.0, 40.0], [35.0, 20.0, 50.0, 40.0], [5.0, 8.0, 45.0, 36.0]] * 10)
+    out = truncate_images(images, boxes, np.random.default_rng(5), 1.0, (0.2, 0.7))
+    assert out.shape == images.shape and bool((images > 0).all())  # input untouched
+    sides = set()
+    for i, (x0, y0, x1, y1) in enumerate(boxes):
+        zero = (out[i] == 0).all(0).numpy()
+        assert zero.any(), f"image {i}: not cut"
+        assert torch.equal(out[i][:, ~torch.from_numpy(zero)], images[i][:, ~torch.from_numpy(zero)])  # the rest as it was
+        cols, rows = np.nonzero(zero.all(0))[0], np.nonzero(zero.all(1))[0]
+        if len(cols):  # a band of whole columns from the left or right side
+            assert zero.sum() == len(cols) * 40 and np.array_equal(cols, np.arange(cols[0], cols[-1] + 1))
+            if cols[0] == 0:
+                sides.add("left")
+                f = (cols[-1] + 1 - x0) / (x1 - x0)
+            else:
+                assert cols[-1] == 49
+                sides.add("right")
+                f = (x1 - cols[0]) / (x1 - x0)
+            tol = 0.5 / (x1 - x0)
+        else:  # whole rows from the top or bottom
+            assert zero.sum() == len(rows) * 50 and np.array_equal(rows, np.arange(rows[0], rows[-1] + 1))
+            if rows[0] == 0:
+                sides.add("top")
+                f = (rows[-1] + 1 - y0) / (y1 - y0)
+            else:
+                assert rows[-1] == 39
+                sides.add("bottom")
+                f = (y1 - rows[0]) / (y1 - y0)
+            tol = 0.5 / (y1 - y0)
+        assert 0.2 - tol <= f <= 0.7 + tol, f"image {i}: {f:.3f} of the box cut"
+    assert sides == {"left", "right", "top", "bottom"}
+    rng = np.random.default_rng(5)
+    assert truncate_images(images, boxes, rng, 0.0) is images  # off: nothing drawn
+    assert rng.random() == np.random.default_rng(5).random()
+    half = truncate_images(images, boxes, np.random.default_rng(6), 0.5)
+    cut = [bool((half[i] == 0).all(0).any()) for i in range(len(boxes))]
+    assert 8 <= sum(cut) <= 32  # about half of the 40

@@ -581,3 +581,46 @@ def test_cli_mirror_augment_is_saved_fixed_on_resume_and_resumes_exactly(data, t
     old = TrainConfig().to_dict()
     del old["mirror_augment"]  # a run written before the option existed
     assert TrainConfig.from_dict(old).mirror_augment == 0.0
+
+
+def test_truncate_augment_cuts_the_batch_images_from_its_own_stream(data):
+    """--truncate-augment P: the batch's images cut as by the border (augment.truncate_images), last
+    and from a generator of its own, so that the other draws are those of a run without it."""
+    root, samples, renderers = data
+    plain = PoseTrainer(_config(root, seed=6), samples, renderers)
+    cut = PoseTrainer(_config(root, seed=6, truncate_augment=1.0), samples, renderers)
+    idx = list(range(min(4, len(samples))))
+    a, b = plain.batch_inputs(idx, augment=True), cut.batch_inputs(idx, augment=True)
+    for i in range(len(idx)):
+        zero = (b["images"][i] == 0).all(0)
+        assert zero.any() and not (a["images"][i] == 0).all(0).any()
+        assert torch.equal(b["images"][i][:, ~zero], a["images"][i][:, ~zero])  # the same augmentation draws
+    assert torch.equal(plain.aug_gen.get_state(), cut.aug_gen.get_state())
+    assert torch.equal(cut.batch_inputs(idx, augment=False)["images"], plain.batch_inputs(idx, augment=False)["images"])
+    with pytest.raises(Exception, match="--truncate-augment 1.5"):
+        _config(root, truncate_augment=1.5).validate()
+    with pytest.raises(Exception, match="truncate_fraction"):
+        _config(root, truncate_augment=0.5, truncate_fraction=(0.5, 1.0)).validate()
+
+
+def test_cli_truncate_augment_is_saved_fixed_on_resume_and_resumes_exactly(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--stage", "refiner", "--renderer", "mesh", "--backbone",
+              "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet", "--seed", "4"]
+    assert main(common + ["--out", str(tmp_path / "whole"), "--truncate-augment", "0.5", "--steps", "3"]) == 0
+    saved = read_pose_payload(tmp_path / "whole")["train_config"]
+    assert saved["truncate_augment"] == 0.5 and tuple(saved["truncate_fraction"]) == (0.2, 0.7)
+    assert main(common + ["--out", str(tmp_path / "cut"), "--truncate-augment", "0.5", "--steps", "1"]) == 0
+    capsys.readouterr()
+    assert main(common + ["--out", str(tmp_path / "cut"), "--resume", "--truncate-augment", "0.2", "--steps", "3"]) == 2
+    assert "--truncate-augment 0.2 (the run's: 0.5)" in capsys.readouterr().err
+    assert main(common + ["--out", str(tmp_path / "cut"), "--resume", "--steps", "3"]) == 0
+    whole = read_pose_payload(tmp_path / "whole")["network"]
+    cut = read_pose_payload(tmp_path / "cut")["network"]
+    for k in whole:  # the cuts' draws resume with the rest of the state
+        torch.testing.assert_close(cut[k], whole[k], rtol=0, atol=0)
+    assert main(common + ["--init", str(tmp_path / "whole"), "--steps", "1", "--out", str(tmp_path / "ft")]) == 0
+    assert read_pose_payload(tmp_path / "ft")["train_config"]["truncate_augment"] == 0.0
+    old = TrainConfig().to_dict()
+    del old["truncate_augment"], old["truncate_fraction"]  # a run written before the option existed
+    assert TrainConfig.from_dict(old).truncate_augment == 0.0

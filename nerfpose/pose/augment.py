@@ -119,3 +119,40 @@ def occlude_images(images: torch.Tensor, boxes, gen: torch.Generator, cfg: Augme
         if c1 > c0 and r1 > r0:
             out[i, :, r0:r1, c0:c1] = src[:, r0:r1, c0:c1]
     return out
+
+
+def truncate_images(images: torch.Tensor, boxes, rng, p: float,
+                    fraction: tuple[float, float] = (0.2, 0.7)) -> torch.Tensor:
+    """``images`` (B, 3, H, W) with, for each image with probability ``p``, everything beyond a line
+    through its object's box ``boxes[i]`` (x0, y0, x1, y1, pixels) set to 0, as beyond the image's
+    border: a synthetic cut by the border.
+
+    The line is parallel to an image side drawn uniformly (left, right, top, bottom) and removes a
+    fraction of the box's width or height drawn from ``fraction``. The observed crop of a truly
+    cut object is 0 beyond the border (``crops.crop_images``), and the render at the estimate stays
+    whole, so a cut made here is seen as a real one is. Why: a refiner fine-tuned on the scenes'
+    few cut objects fits them and pulls cut objects of new images into the image (EXPERIMENTS.md,
+    session 50); every sample can be cut instead. ``rng`` is a ``numpy.random.Generator`` of its
+    own: three numbers are drawn per image whatever the outcome, and none at ``p`` 0.
+    """
+    if p <= 0:
+        return images
+    out = images.clone()
+    _, _, H, W = images.shape
+    lo, hi = fraction
+    for i in range(len(images)):
+        u, side, f = rng.random(3)
+        if u >= p:
+            continue
+        f = lo + (hi - lo) * f
+        x0, y0, x1, y1 = (float(v) for v in boxes[i])
+        side = int(side * 4)
+        if side == 0:    # the left part goes
+            out[i, :, :, :max(0, int(round(x0 + f * (x1 - x0))))] = 0.0
+        elif side == 1:  # the right part
+            out[i, :, :, min(W, int(round(x1 - f * (x1 - x0)))):] = 0.0
+        elif side == 2:  # the top
+            out[i, :, :max(0, int(round(y0 + f * (y1 - y0)))), :] = 0.0
+        else:            # the bottom
+            out[i, :, min(H, int(round(y1 - f * (y1 - y0)))):, :] = 0.0
+    return out

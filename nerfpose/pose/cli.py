@@ -10,7 +10,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py, est
                         [--source scenes|synthetic|mixed] [--synthetic-fraction F] [--loss-scale diameter|balanced|metres] [--rotation-weight W]
                         [--render-input rgb|rgb+alpha|rgb+normals] [--no-stem-pool]
                         [--render-views 1|3|5] [--view-angle DEG] [--noise-ramp STEPS] [--noise-ramp-start F]
-                        [--partial-repeat K] [--mirror-augment P]
+                        [--partial-repeat K] [--mirror-augment P] [--truncate-augment P]
     nerfpose pose soup --out RUN CKPT CKPT [CKPT ...]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
@@ -118,6 +118,10 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--mirror-augment", type=float, default=None, metavar="P",
                    help="refiner: mirror each sample's crop pair left-right with probability P, its update mapped "
                    "back (mirror.py), for objects whose model has a mirror plane (default 0; not taken from an --init run)")
+    p.add_argument("--truncate-augment", type=float, default=None, metavar="P",
+                   help="cut each sample's image with probability P as the image border cuts an object: 0 beyond a "
+                   "line through 0.2-0.7 of its visible box, from a side drawn at random (augment.truncate_images; "
+                   "default 0; not taken from an --init run)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="checkpoint every N steps (default 100)")
     p.add_argument("--no-augment", action="store_true", help="no brightness/contrast/sharpness/blur augmentation")
     p.add_argument("--strong-augment", action="store_true",
@@ -137,7 +141,8 @@ def _error(msg: str) -> int:
 _RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "lr", "seed", "warmup_steps",
                                              "checkpoint_every", "source", "synthetic_fraction", "loss_scale",
                                              "rotation_weight", "xy_output_scale", "render_input", "render_views",
-                                             "weight_decay", "partial_repeat", "mirror_augment")},
+                                             "weight_decay", "partial_repeat", "mirror_augment",
+                                             "truncate_augment")},
                  "noise_ramp": "noise_ramp_steps", "noise_ramp_start": "noise_ramp_start",
                  "crop": "crop_size", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
 
@@ -175,7 +180,7 @@ def train_config_from_args(args):
                  "device": args.device, "threads": args.threads, "warmup_steps": args.warmup_steps,
                  "lr_decay_steps": args.lr_decay_steps, "lr_decay": args.lr_decay,
                  "weight_decay": args.weight_decay, "partial_repeat": args.partial_repeat,
-                 "mirror_augment": args.mirror_augment,
+                 "mirror_augment": args.mirror_augment, "truncate_augment": args.truncate_augment,
                  "checkpoint_every": args.checkpoint_every,
                  "source": args.source, "synthetic_fraction": args.synthetic_fraction, "loss_scale": args.loss_scale,
                  "rotation_weight": args.rotation_weight, "xy_output_scale": args.xy_output_scale,

@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .augment import AugmentConfig, augment_images, occlude_images
+from .augment import AugmentConfig, augment_images, occlude_images, truncate_images
 from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device, save_pose_checkpoint
 from .crops import crop_cameras, crop_images, image_coverage, project_boxes
 from .errors import PoseInputError
@@ -134,6 +134,9 @@ class TrainConfig:
     # samples
     min_visib_fract: float = 0.1
     min_box_px: float = 4.0
+    truncate_augment: float = 0.0               # the probability that a sample's image is cut as by the image
+                                                # border (augment.truncate_images); 0: never, as every run before it
+    truncate_fraction: tuple[float, float] = (0.2, 0.7)  # of the visible box's side removed by such a cut
     partial_repeat: int = 1                     # samples under PARTIAL_VISIB_FRACT visible (cut by the border or
                                                 # hidden by other objects: (a)'s misses) appear this many times an
                                                 # epoch; 1: every sample once, as every run before it
@@ -206,6 +209,11 @@ class TrainConfig:
             raise PoseInputError(f"--partial-repeat {self.partial_repeat}: expected a count >= 1 (1: every sample once)")
         if self.border_mask and self.stage != "refiner":
             raise PoseInputError("--border-mask: only the refiner's renders are blanked beyond the image border")
+        if not 0.0 <= self.truncate_augment <= 1.0:
+            raise PoseInputError(f"--truncate-augment {self.truncate_augment}: expected a probability in [0, 1]")
+        lo, hi = self.truncate_fraction
+        if not 0.0 <= lo <= hi < 1.0:
+            raise PoseInputError(f"truncate_fraction {self.truncate_fraction}: expected 0 <= low <= high < 1")
         if not 0.0 <= self.mirror_augment <= 1.0:
             raise PoseInputError(f"--mirror-augment {self.mirror_augment}: expected a probability in [0, 1]")
         if self.mirror_augment and (self.stage != "refiner" or self.render_views != 1):
@@ -240,6 +248,8 @@ class TrainConfig:
         kw = {k: v for k, v in d.items() if k in names}
         if "crop_size" in kw:
             kw["crop_size"] = tuple(int(v) for v in kw["crop_size"])
+        if "truncate_fraction" in kw:
+            kw["truncate_fraction"] = tuple(float(v) for v in kw["truncate_fraction"])
         return cls(**kw, augmentation=aug)
 
 
@@ -440,6 +450,7 @@ class PoseTrainer:
         self.aug_gen = torch.Generator().manual_seed(cfg.seed + 1)
         # its own stream, so that a run without mirroring draws what every earlier run drew
         self.mirror_rng = np.random.default_rng([cfg.seed, 3])
+        self.truncate_rng = np.random.default_rng([cfg.seed, 4])  # likewise for the synthetic cuts
         self.mirror_objects: set[int] = set()
         if cfg.mirror_augment:
             self.mirror_objects = self._mirror_objects(mirror_objects)
@@ -503,6 +514,9 @@ class PoseTrainer:
         if augment and items:
             images = augment_images(images, self.aug_gen, self.cfg.augmentation)
             images = occlude_images(images, [s.box for s in items], self.aug_gen, self.cfg.augmentation)
+            # last, so the cut stays 0 as the image's real border does (blur does not cross it)
+            images = truncate_images(images, [s.box for s in items], self.truncate_rng, self.cfg.truncate_augment,
+                                     self.cfg.truncate_fraction)
         scenes = self.synthetic.draw(n_synthetic, self.rng) if n_synthetic else []
         items = items + [sc.as_object_sample() for sc in scenes]
         obj_ids = [s.obj_id for s in items]
@@ -740,6 +754,7 @@ class PoseTrainer:
             "numpy_rng": json.dumps(self.rng.bit_generator.state),
             "augment_rng": self.aug_gen.get_state(),
             "mirror_rng": json.dumps(self.mirror_rng.bit_generator.state),
+            "truncate_rng": json.dumps(self.truncate_rng.bit_generator.state),
             "torch_rng": torch.get_rng_state(),
             "epoch": self.epoch, "pos": self.pos,
             "perm": torch.as_tensor(self.perm, dtype=torch.int64),
@@ -761,6 +776,8 @@ class PoseTrainer:
         self.aug_gen.set_state(st["augment_rng"])
         if "mirror_rng" in st:  # saved before it existed: such a run never mirrored
             self.mirror_rng.bit_generator.state = json.loads(st["mirror_rng"])
+        if "truncate_rng" in st:  # likewise: such a run never cut
+            self.truncate_rng.bit_generator.state = json.loads(st["truncate_rng"])
         torch.set_rng_state(st["torch_rng"])
         self.epoch, self.pos = int(st["epoch"]), int(st["pos"])
         self.perm = st["perm"].numpy().copy()
