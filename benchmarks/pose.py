@@ -224,6 +224,9 @@ def visibility_split(draws: list[dict], families: dict[int, str],
         out.setdefault(fam, {})[g] = {
             "draws": len(rows), "instances": len({(r["obj_id"], r["scene_id"], r["im_id"]) for r in rows}),
             "start": np.median(e[:, 0], axis=0).round(3).tolist(), "last": np.median(e[:, 1], axis=0).round(3).tolist()}
+        inward = [r["border_px"][2] for r in rows if "border_px" in r]
+        if inward:  # cut and edge draws: the mean final offset into the image (border_offsets)
+            out[fam][g]["inward_px"] = round(float(np.mean(inward)), 3)
     return out
 
 
@@ -233,6 +236,29 @@ def box_leaves_image(box_xyxy: np.ndarray | None, width: int, height: int) -> bo
         return False
     x0, y0, x1, y1 = (float(v) for v in box_xyxy)
     return x0 < 0 or y0 < 0 or x1 > width or y1 > height
+
+
+def inward_normal(box_xyxy: np.ndarray | None, width: int, height: int) -> np.ndarray | None:
+    """The unit image-plane direction (x right, y down) from the border into the image for a box
+    (xyxy, continuous pixels) that leaves the width x height image, each side weighted by how far
+    the box overflows it; None for a box inside the image (or one overflowing opposite sides equally)."""
+    if not box_leaves_image(box_xyxy, width, height):
+        return None
+    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
+    n = np.array([max(0.0, -x0) - max(0.0, x1 - width), max(0.0, -y0) - max(0.0, y1 - height)])
+    norm = float(np.linalg.norm(n))
+    return n / norm if norm > 0 else None
+
+
+def border_offsets(T: np.ndarray, T_gt: np.ndarray, K: np.ndarray, normal: np.ndarray) -> list[float]:
+    """[into the image, along the border] (pixels): where the estimate's object origin projects,
+    less where the truth's does, resolved on the border's inward ``normal`` and its perpendicular.
+    A refiner that pulls cut objects into the image has a positive mean of the first."""
+    def px(t):
+        p = K @ t
+        return p[:2] / p[2]
+    d = px(T[:3, 3]) - px(T_gt[:3, 3])
+    return [float(d @ normal), float(d @ np.array([-normal[1], normal[0]]))]
 
 
 def _medians(e: list, draws: int, resamples: int = 2000, seed: int = 0) -> dict:
@@ -276,7 +302,11 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
                 trace = [T0] + trace + [trace[-1] if trace else T0] * (iterations - len(trace))
                 row = [_errors(T, g.T_cam_obj, syms[g.obj_id]) for T in trace]
                 if per_draw is not None:
-                    per_draw.append({"scene_id": sid, "im_id": iid, "obj_id": g.obj_id,
+                    normal = inward_normal(g.box_obj, rgb.shape[1], rgb.shape[0])
+                    border = ({} if normal is None else {"border_px": [
+                        round(v, 3) for v in border_offsets(trace[0], g.T_cam_obj, rec.K, normal)
+                        + border_offsets(trace[-1], g.T_cam_obj, rec.K, normal)]})
+                    per_draw.append({**border, "scene_id": sid, "im_id": iid, "obj_id": g.obj_id,
                                      "visib_fract": round(float(g.visib_fract), 4),
                                      "cut": box_leaves_image(g.box_obj, rgb.shape[1], rgb.shape[0]),
                                      "depth_cm": round(100.0 * float(g.T_cam_obj[2, 3]), 3),
@@ -377,16 +407,18 @@ def markdown(res: dict) -> str:
         L += ["", f"Where the missing part is (`--per-draw`): visible = visib_fract >= {at} and bbox_obj inside the "
               f"image; cut = under {at} with bbox_obj leaving the image (the border hides it); hidden = under {at} "
               f"inside it (other objects hide it); edge = at least {at} with bbox_obj leaving it. Medians, rotation "
-              "(deg) / translation (cm), and the last over the start.", "",
-              "| Renderer | Material | group | draws (instances) | start | last | last / start |",
-              "|---|---|---|---|---|---|---|"]
+              "(deg) / translation (cm), and the last over the start; for groups cut by the border, the mean of "
+              "the final estimate's projected origin offset into the image, pixels (into).", "",
+              "| Renderer | Material | group | draws (instances) | start | last | last / start | into (px) |",
+              "|---|---|---|---|---|---|---|---|"]
         for r, vis in visibility:
             for fam, groups in vis.items():
                 for g, v in groups.items():
                     (r0, t0), (r1, t1) = v["start"], v["last"]
                     ratio = f"{r1 / r0:.2f} / {t1 / t0:.2f}" if r0 > 0 and t0 > 0 else "-"
+                    into = f"{v['inward_px']:+.2f}" if "inward_px" in v else "-"
                     L.append(f"| {r} | {fam} | {g} | {v['draws']} ({v['instances']}) | {r0:.2f} / {t0:.3f} "
-                             f"| {r1:.2f} / {t1:.3f} | {ratio} |")
+                             f"| {r1:.2f} / {t1:.3f} | {ratio} | {into} |")
     k = res.get("pose_hypotheses", 1)
     L += ["", "### (b) Whole pipeline, ground-truth boxes (`nerfpose eval`, %) and (c) seconds per object", "",
           ("The best coarse hypothesis refined." if k == 1 else

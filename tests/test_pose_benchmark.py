@@ -126,7 +126,26 @@ def test_visibility_split_takes_each_groups_medians_from_its_first_and_last_erro
     md = pose.markdown({"dataset": "d", "split": "test", "device": "cpu", "threads": 1, "coarse": None,
                         "refiner": "r", "families": {"1": "glass", "2": "metal"}, "training": [],
                         "renderers": {"mesh": {"refiner_alone": {"visibility": vis}}}})
-    assert "| mesh | glass | cut | 1 (1) | 15.00 / 2.000 | 12.00 / 1.500 | 0.80 / 0.75 |" in md
+    assert "| mesh | glass | cut | 1 (1) | 15.00 / 2.000 | 12.00 / 1.500 | 0.80 / 0.75 | - |" in md
+    rows[2]["border_px"] = [1.0, 2.0, 3.0, -1.0]
+    rows.append({**_vis_row(1, 0, 2, 0.4, True, (15.0, 2.0), (12.0, 1.5)), "border_px": [0.0, 0.0, -1.0, 5.0]})
+    vis = pose.visibility_split(rows, families)
+    assert vis["glass"]["cut"]["inward_px"] == 1.0 and "inward_px" not in vis["glass"]["visible"]
+
+
+def test_border_offsets_resolve_the_projected_origin_on_the_borders_inward_normal():
+    W, H = 128, 96
+    assert pose.inward_normal(np.array([10.0, 10.0, 40.0, 50.0]), W, H) is None
+    np.testing.assert_allclose(pose.inward_normal(np.array([-5.0, 10.0, 40.0, 50.0]), W, H), [1.0, 0.0])
+    np.testing.assert_allclose(pose.inward_normal(np.array([100.0, 10.0, 130.0, 100.0]), W, H),
+                               np.array([-2.0, -4.0]) / np.sqrt(20.0))  # right by 2, bottom by 4
+    K = np.array([[100.0, 0.0, 64.0], [0.0, 100.0, 48.0], [0.0, 0.0, 1.0]])
+    T_gt = np.eye(4)
+    T_gt[:3, 3] = [-0.3, 0.0, 0.5]            # projects to x = 4 px, by the left border
+    T = T_gt.copy()
+    T[:3, 3] = [-0.3 + 0.01, 0.005, 0.5]      # 2 px right (into the image), 1 px down
+    into, along = pose.border_offsets(T, T_gt, K, np.array([1.0, 0.0]))
+    assert abs(into - 2.0) < 1e-9 and abs(along - 1.0) < 1e-9
 
 
 def test_ground_truth_records_carry_the_whole_box_which_holds_the_visible_one(smoke_build):
