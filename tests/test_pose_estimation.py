@@ -261,6 +261,49 @@ def test_two_refiners_refine_with_the_mean_of_their_updates(smoke_build, checkpo
     assert rc == 2 and "--refiner" in err and "coarse" in err and not out.exists(), err
 
 
+@pytest.mark.parametrize("crop_in_image", [True, False])
+def test_a_crop_in_image_refiner_is_cropped_about_the_part_the_image_shows(smoke_build, tmp_path, crop_in_image):
+    """Estimation crops a refiner trained with --crop-in-image as training did: at a pose whose
+    object straddles the image's left edge, the render is made at the crop camera of the projected
+    box cut to the image (crops.clip_boxes); without it, at that of the whole projected box."""
+    from PIL import Image
+
+    from nerfpose.formats.bop_read import read_model_points
+    from nerfpose.pose.checkpoint import load_pose_checkpoint
+    from nerfpose.pose.crops import clip_boxes, crop_cameras, project_boxes
+    from nerfpose.pose.detections import load_inputs
+    from nerfpose.pose.estimation import PoseEstimator, Timings
+    from nerfpose.pose.renderers import load_renderers
+
+    cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow", "crop_in_image": crop_in_image}
+    torch.manual_seed(0)
+    refiner = load_pose_checkpoint(save_pose_checkpoint(tmp_path / "r", PoseNetwork("refiner", backbone="narrow"),
+                                                        None, 0, cfg), "cpu", head="refiner")
+    inputs = load_inputs(str(smoke_build), SPLIT)
+    (key, rec), = [(k, r) for k, r in sorted(inputs.images.items()) if r.gt][:1]
+    g = rec.gt[0]
+    points = {g.obj_id: read_model_points(str(smoke_build), g.obj_id)}
+    est = PoseEstimator(None, refiner, load_renderers(str(smoke_build), "mesh", [g.obj_id]), iterations=1, points=points)
+    T = g.T_cam_obj.copy()
+    T[0, 3] = -rec.K[0, 2] * T[2, 3] / rec.K[0, 0]  # the origin projects onto u = 0
+    captured = []
+    hook = refiner.network.register_forward_hook(lambda module, inputs_, output: captured.append(inputs_))
+    try:
+        est.refine(np.asarray(Image.open(rec.rgb_path).convert("RGB")), rec.K, g.obj_id, T)
+    finally:
+        hook.remove()
+    _, rendered = captured[0]
+    H, W = np.asarray(Image.open(rec.rgb_path)).shape[:2]
+    whole_box = project_boxes(rec.K, T[None], points[g.obj_id])
+    cut_box = clip_boxes(whole_box, W, H)
+    assert whole_box[0, 0] < 0 and cut_box[0, 0] == 0  # the box leaves the image on the left
+    want = {}
+    for name, box in (("cut", cut_box), ("whole", whole_box)):
+        want[name] = est._refiner_input(g.obj_id, crop_cameras(rec.K, box, *CROP, 1.4), T[None], Timings())
+    assert not torch.equal(want["cut"], want["whole"])
+    torch.testing.assert_close(rendered, want["cut" if crop_in_image else "whole"], rtol=0, atol=0)
+
+
 @pytest.mark.parametrize("border_mask", [True, False])
 def test_a_border_masked_refiner_sees_the_render_blanked_beyond_the_image(smoke_build, tmp_path, border_mask):
     """Estimation feeds a refiner trained with --border-mask what training fed it: at a pose

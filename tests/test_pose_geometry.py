@@ -446,3 +446,16 @@ def test_refiner_loss_scale_divides_each_sample_by_its_own_scale():
         balanced.mean().item(), rel=1e-12)
     with pytest.raises(ValueError, match="translation_scale"):
         refiner_loss(T_in, K, out, T_gt, pts, None, scale, translation_scale=tscale[:2])
+
+
+def test_clip_boxes_cuts_boxes_to_the_image_and_keeps_slivers_whole():
+    from nerfpose.pose.crops import clip_boxes
+
+    boxes = np.array([[10.0, 20.0, 40.0, 60.0],     # inside: as it is
+                      [-30.0, 10.0, 50.0, 140.0],   # leaves left and bottom: cut to the image
+                      [125.0, -5.0, 180.0, 30.0],   # 3 px of it inside: kept whole
+                      [-20.0, -20.0, 200.0, 200.0]])  # larger than the image: the image
+    out = clip_boxes(boxes, 128, 128)
+    np.testing.assert_array_equal(out, [[10.0, 20.0, 40.0, 60.0], [0.0, 10.0, 50.0, 128.0],
+                                        [125.0, -5.0, 180.0, 30.0], [0.0, 0.0, 128.0, 128.0]])
+    assert out is not boxes and boxes[1, 0] == -30.0

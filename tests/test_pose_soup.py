@@ -73,7 +73,7 @@ def test_a_soup_of_one_network_with_itself_is_that_network(tmp_path, capsys):
         assert torch.equal(one(observed, rendered), soup(observed, rendered))
 
 
-@pytest.mark.parametrize("kind", ["backbone", "crop", "renderer", "border_mask"])
+@pytest.mark.parametrize("kind", ["backbone", "crop", "renderer", "border_mask", "crop_in_image"])
 def test_members_that_cannot_be_averaged_are_refused_by_name(tmp_path, capsys, kind):
     a = _member(tmp_path / "a", 1)
     if kind == "backbone":
@@ -85,9 +85,12 @@ def test_members_that_cannot_be_averaged_are_refused_by_name(tmp_path, capsys, k
     elif kind == "renderer":
         b = _member(tmp_path / "other", 2, cfg={**CFG, "renderer": "nerf"})
         want = "nerf renders"
-    else:  # trained on renders blanked beyond the image border: another input
+    elif kind == "border_mask":  # trained on renders blanked beyond the image border: another input
         b = _member(tmp_path / "other", 2, cfg={**CFG, "border_mask": True})
         want = "border_mask True"
+    else:  # cropped about the part of a cut object inside the image: another input
+        b = _member(tmp_path / "other", 2, cfg={**CFG, "crop_in_image": True})
+        want = "crop_in_image True"
     rc, err = _soup(tmp_path / "soup", a, b, capsys=capsys)
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1 and "other" in lines[0] and want in lines[0], err

@@ -26,7 +26,7 @@ import torch
 from nerfpose.cli import main
 from nerfpose.pose.checkpoint import load_pose_checkpoint, read_pose_payload
 from nerfpose.pose.samples import PoseObjectSamples
-from nerfpose.pose.crops import crop_cameras, image_coverage, project_boxes
+from nerfpose.pose.crops import clip_boxes, crop_cameras, image_coverage, project_boxes
 from nerfpose.pose.training import PoseTrainer, StepTimer, TrainConfig, refiner_point_error
 
 CROP = (32, 24)
@@ -624,3 +624,52 @@ def test_cli_truncate_augment_is_saved_fixed_on_resume_and_resumes_exactly(data,
     old = TrainConfig().to_dict()
     del old["truncate_augment"], old["truncate_fraction"]  # a run written before the option existed
     assert TrainConfig.from_dict(old).truncate_augment == 0.0
+
+
+@pytest.mark.parametrize("crop_in_image", [True, False])
+def test_crop_in_image_crops_a_cut_estimate_about_the_part_inside_the_image(data, crop_in_image):
+    """A pose whose object straddles the image's left edge: with --crop-in-image the refiner's
+    render is made at the crop camera of the projected box cut to the image; without, of the whole box."""
+    root, samples, renderers = data
+    trainer = PoseTrainer(_config(root, stage="refiner", augment=False, refiner_iterations=1,
+                                  crop_in_image=crop_in_image), samples, renderers)
+    batch = trainer.batch_inputs([0], augment=False)
+    T = batch["T_gt"].copy()
+    K = batch["K"]
+    T[0, 0, 3] = -K[0, 0, 2] * T[0, 2, 3] / K[0, 0, 0]  # the origin projects onto u = 0
+    captured = []
+    trainer.network.eval()
+    hook = trainer.network.register_forward_hook(lambda module, inputs, output: captured.append(inputs))
+    try:
+        trainer.refine(batch, T, StepTimer(), with_loss=False)
+    finally:
+        hook.remove()
+    _, rendered = captured[0]
+    H, W = batch["images"].shape[-2:]
+    box = project_boxes(K, T, batch["points"][0])
+    if crop_in_image:
+        box = clip_boxes(box, W, H)
+        assert box[0, 0] == 0
+    want = torch.from_numpy(trainer.render_estimates(batch, crop_cameras(K, box, *CROP, trainer.cfg.crop_scale), T))
+    torch.testing.assert_close(rendered, want.permute(0, 3, 1, 2), rtol=0, atol=0)
+
+
+def test_cli_crop_in_image_is_saved_kept_by_init_fixed_on_resume_and_refiner_only(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--renderer", "mesh", "--backbone", "narrow",
+              "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet"]
+    cut, plain = tmp_path / "cut", tmp_path / "plain"
+    assert main(common + ["--stage", "refiner", "--crop-in-image", "--steps", "1", "--out", str(cut)]) == 0
+    assert read_pose_payload(cut)["train_config"]["crop_in_image"] is True
+    assert main(common + ["--stage", "refiner", "--init", str(cut), "--steps", "0", "--out", str(tmp_path / "ft")]) == 0
+    assert read_pose_payload(tmp_path / "ft")["train_config"]["crop_in_image"] is True  # a fine-tune sees what it learnt on
+    assert main(common + ["--stage", "refiner", "--steps", "1", "--out", str(plain)]) == 0
+    capsys.readouterr()
+    assert main(common + ["--stage", "refiner", "--resume", "--crop-in-image", "--steps", "2", "--out", str(plain)]) == 2
+    assert "--crop-in-image (the run's crops are the whole projected box)" in capsys.readouterr().err
+    assert main(common + ["--stage", "coarse", "--crop-in-image", "--steps", "1", "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--crop-in-image: only the refiner" in err and not (tmp_path / "c").exists()
+    old = TrainConfig().to_dict()
+    del old["crop_in_image"]  # a run written before the option existed: whole boxes
+    assert TrainConfig.from_dict(old).crop_in_image is False

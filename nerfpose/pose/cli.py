@@ -11,6 +11,7 @@ own ``add_*_parser`` and run function; the work itself lives in training.py, est
                         [--render-input rgb|rgb+alpha|rgb+normals] [--no-stem-pool]
                         [--render-views 1|3|5] [--view-angle DEG] [--noise-ramp STEPS] [--noise-ramp-start F]
                         [--partial-repeat K] [--mirror-augment P] [--truncate-augment P]
+                        [--crop-in-image]
     nerfpose pose soup --out RUN CKPT CKPT [CKPT ...]
 
 Bad input (a dataset without the split, an --init that is not a checkpoint of the same stage, an
@@ -112,6 +113,9 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--border-mask", action="store_true",
                    help="refiner: blank the render where its crop lies beyond the image's border, as the observed "
                    "crop is there, so a cut object is cut alike in both (default off; with --init the earlier run's)")
+    p.add_argument("--crop-in-image", action="store_true",
+                   help="refiner: crop about the part of the estimate's projected box inside the image (an object cut "
+                   "by the border is cropped about what the image shows; default off; with --init the earlier run's)")
     p.add_argument("--partial-repeat", type=int, default=None, metavar="K",
                    help="show each sample under 0.9 visible (cut by the image border or hidden by other objects) "
                    "K times an epoch, the others once (default 1; not taken from an --init run)")
@@ -163,6 +167,8 @@ def resume_conflicts(args, cfg) -> list[str]:
         out.append("--no-augment (the run augments)")
     if args.strong_augment and not cfg.augmentation.is_strong:
         out.append("--strong-augment (the run's augmentation is the default)")
+    if args.crop_in_image and not cfg.crop_in_image:
+        out.append("--crop-in-image (the run's crops are the whole projected box)")
     if args.border_mask and not cfg.border_mask:
         out.append("--border-mask (the run's renders are not blanked)")
     if args.no_stem_pool and cfg.stem_pool:
@@ -201,6 +207,8 @@ def train_config_from_args(args):
         cfg.stem_pool = False
     if args.border_mask:
         cfg.border_mask = True
+    if args.crop_in_image:
+        cfg.crop_in_image = True
     if args.steps is not None or args.minutes is not None:
         cfg.steps, cfg.minutes = args.steps, args.minutes
     return cfg
@@ -289,6 +297,7 @@ def prepare_training(args):
                 if given is None and key in earlier:
                     setattr(cfg, key, earlier[key])
             cfg.border_mask = cfg.border_mask or bool(earlier.get("border_mask", False))
+            cfg.crop_in_image = cfg.crop_in_image or bool(earlier.get("crop_in_image", False))
         network = init.network.train()
         init_layout = layout_of(network.render_channels)
         if args.render_input is None:

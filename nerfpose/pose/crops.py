@@ -146,6 +146,18 @@ def image_coverage(K, K_crop, width: int, height: int, image_size: tuple[int, in
     return crop_images(torch.ones(1, 1, H, W), K, K_crop, width, height, sampling_ratio)
 
 
+def clip_boxes(boxes, width: float, height: float, min_px: float = 4.0) -> np.ndarray:
+    """(B, 4) xyxy ``boxes`` cut to the ``width`` x ``height`` image; a box with less than
+    ``min_px`` of either side inside it is kept whole. For a crop about the part of an object
+    cut by the border that the image shows (``--crop-in-image``)."""
+    b = _as_batch(boxes, (4,), "boxes").copy()
+    c = np.stack([np.clip(b[:, 0], 0, width), np.clip(b[:, 1], 0, height),
+                  np.clip(b[:, 2], 0, width), np.clip(b[:, 3], 0, height)], axis=1)
+    inside = (c[:, 2] - c[:, 0] >= min_px) & (c[:, 3] - c[:, 1] >= min_px)
+    b[inside] = c[inside]
+    return b
+
+
 def project_boxes(K, T_cam_obj, points) -> np.ndarray:
     """(B, 4) xyxy boxes of ``points`` (N, 3, object frame, m) projected by each pose.
 

@@ -50,6 +50,7 @@ def inputs_of(ck: PoseCheckpoint) -> dict:
     return {"crop_size": tuple(ck.crop_size), "crop_scale": float(ck.crop_scale),
             "render_channels": int(ck.render_channels), "render_views": views,
             "border_mask": bool(ck.train_config.get("border_mask", False)),
+            "crop_in_image": bool(ck.train_config.get("crop_in_image", False)),
             "view_angle_deg": float(ck.train_config.get("view_angle_deg", DEFAULT_VIEW_ANGLE_DEG)) if views > 1 else None}
 
 

@@ -201,6 +201,8 @@ class PoseEstimator:
         for _ in range(n):
             try:
                 box = crops.project_boxes(K, T, self.points[int(obj_id)])
+                if ck.train_config.get("crop_in_image", False):  # as the refiner was trained (TrainConfig)
+                    box = crops.clip_boxes(box, image.shape[-1], image.shape[-2])
                 K_crop = crops.crop_cameras(K, box, w, h, ck.crop_scale)
             except ValueError:
                 # the pose left the camera's front (an untrained or diverging refiner): no

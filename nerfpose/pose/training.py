@@ -54,7 +54,7 @@ import torch
 
 from .augment import AugmentConfig, augment_images, occlude_images, truncate_images
 from .checkpoint import load_pose_checkpoint, read_pose_payload, resolve_device, save_pose_checkpoint
-from .crops import crop_cameras, crop_images, image_coverage, project_boxes
+from .crops import clip_boxes, crop_cameras, crop_images, image_coverage, project_boxes
 from .errors import PoseInputError
 from .hypotheses import coarse_rotations, initial_poses, rotation_angles_deg  # noqa: F401 (re-exported)
 from .mirror import mirror_inputs, mirror_symmetric, unmirror_output
@@ -122,6 +122,9 @@ class TrainConfig:
     border_mask: bool = False                   # refiner: blank the render where its crop lies beyond the
                                                 # observed image's border, as the observed crop is there, so a
                                                 # cut object is cut alike in both (crops.image_coverage)
+    crop_in_image: bool = False                 # refiner: the crop box is the estimate's projected box cut to
+                                                # the image (crops.clip_boxes), so an object cut by the border
+                                                # is cropped about the part the image shows
     mirror_augment: float = 0.0                 # refiner: the probability that a sample's crop pair is mirrored
                                                 # left-right (mirror.py: its update mapped back), objects with a
                                                 # mirror plane only; 0: never, as every run before it
@@ -207,6 +210,8 @@ class TrainConfig:
             raise PoseInputError("--noise-ramp with perturbation_pool: the pool is drawn once, it cannot grow")
         if self.partial_repeat < 1:
             raise PoseInputError(f"--partial-repeat {self.partial_repeat}: expected a count >= 1 (1: every sample once)")
+        if self.crop_in_image and self.stage != "refiner":
+            raise PoseInputError("--crop-in-image: only the refiner's crops follow the estimate's box")
         if self.border_mask and self.stage != "refiner":
             raise PoseInputError("--border-mask: only the refiner's renders are blanked beyond the image border")
         if not 0.0 <= self.truncate_augment <= 1.0:
@@ -574,6 +579,8 @@ class PoseTrainer:
             boxes = np.stack([safe_project_boxes(K[b:b + 1], T[b:b + 1], pts_np[b], prev_boxes[b:b + 1])[0]
                               for b in range(len(T))])
             prev_boxes = boxes
+            if cfg.crop_in_image and batch["images"] is not None:
+                boxes = self.clip_real_boxes(boxes, batch)
             K_crop = crop_cameras(K, boxes, w, h, cfg.crop_scale)
             obs = batch["observe"](K_crop)
             timer.lap("other")
@@ -596,6 +603,16 @@ class PoseTrainer:
             T = apply_refiner_update(T_in, K_crop_t, out).detach().cpu().numpy()
             timer.lap("network")
         return (torch.stack(losses).mean() if with_loss else None), T
+
+    @staticmethod
+    def clip_real_boxes(boxes: np.ndarray, batch: dict) -> np.ndarray:
+        """``boxes`` with the real samples' cut to their image (crops.clip_boxes); the synthetic
+        ones come after them and are composited inside their windows: left whole."""
+        n = len(batch["items"]) - len(batch["synthetic"])
+        H, W = batch["images"].shape[-2:]
+        out = np.array(boxes, dtype=np.float64, copy=True)
+        out[:n] = clip_boxes(out[:n], W, H)
+        return out
 
     @staticmethod
     def blank_beyond_border(rend: torch.Tensor, batch: dict, K_crop: np.ndarray) -> torch.Tensor:
