@@ -261,21 +261,19 @@ def test_two_refiners_refine_with_the_mean_of_their_updates(smoke_build, checkpo
     assert rc == 2 and "--refiner" in err and "coarse" in err and not out.exists(), err
 
 
-@pytest.mark.parametrize("crop_in_image", [True, False])
-def test_a_crop_in_image_refiner_is_cropped_about_the_part_the_image_shows(smoke_build, tmp_path, crop_in_image):
-    """Estimation crops a refiner trained with --crop-in-image as training did: at a pose whose
-    object straddles the image's left edge, the render is made at the crop camera of the projected
-    box cut to the image (crops.clip_boxes); without it, at that of the whole projected box."""
+def _refine_at_the_left_edge(smoke_build, tmp_path, **train_config):
+    """One iteration of an untrained refiner with ``train_config`` from a test pose moved so that
+    its object straddles the image's left edge: (estimator, image record, target, pose, the
+    network's rendered input, image size W x H)."""
     from PIL import Image
 
     from nerfpose.formats.bop_read import read_model_points
     from nerfpose.pose.checkpoint import load_pose_checkpoint
-    from nerfpose.pose.crops import clip_boxes, crop_cameras, project_boxes
     from nerfpose.pose.detections import load_inputs
-    from nerfpose.pose.estimation import PoseEstimator, Timings
+    from nerfpose.pose.estimation import PoseEstimator
     from nerfpose.pose.renderers import load_renderers
 
-    cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow", "crop_in_image": crop_in_image}
+    cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow", **train_config}
     torch.manual_seed(0)
     refiner = load_pose_checkpoint(save_pose_checkpoint(tmp_path / "r", PoseNetwork("refiner", backbone="narrow"),
                                                         None, 0, cfg), "cpu", head="refiner")
@@ -288,13 +286,24 @@ def test_a_crop_in_image_refiner_is_cropped_about_the_part_the_image_shows(smoke
     T[0, 3] = -rec.K[0, 2] * T[2, 3] / rec.K[0, 0]  # the origin projects onto u = 0
     captured = []
     hook = refiner.network.register_forward_hook(lambda module, inputs_, output: captured.append(inputs_))
+    rgb = np.asarray(Image.open(rec.rgb_path).convert("RGB"))
     try:
-        est.refine(np.asarray(Image.open(rec.rgb_path).convert("RGB")), rec.K, g.obj_id, T)
+        est.refine(rgb, rec.K, g.obj_id, T)
     finally:
         hook.remove()
-    _, rendered = captured[0]
-    H, W = np.asarray(Image.open(rec.rgb_path)).shape[:2]
-    whole_box = project_boxes(rec.K, T[None], points[g.obj_id])
+    return est, rec, g, T, captured[0][1], (rgb.shape[1], rgb.shape[0])
+
+
+@pytest.mark.parametrize("crop_in_image", [True, False])
+def test_a_crop_in_image_refiner_is_cropped_about_the_part_the_image_shows(smoke_build, tmp_path, crop_in_image):
+    """Estimation crops a refiner trained with --crop-in-image as training did: at a pose whose
+    object straddles the image's left edge, the render is made at the crop camera of the projected
+    box cut to the image (crops.clip_boxes); without it, at that of the whole projected box."""
+    from nerfpose.pose.crops import clip_boxes, crop_cameras, project_boxes
+    from nerfpose.pose.estimation import Timings
+
+    est, rec, g, T, rendered, (W, H) = _refine_at_the_left_edge(smoke_build, tmp_path, crop_in_image=crop_in_image)
+    whole_box = project_boxes(rec.K, T[None], est.points[g.obj_id])
     cut_box = clip_boxes(whole_box, W, H)
     assert whole_box[0, 0] < 0 and cut_box[0, 0] == 0  # the box leaves the image on the left
     want = {}
@@ -309,36 +318,12 @@ def test_a_border_masked_refiner_sees_the_render_blanked_beyond_the_image(smoke_
     """Estimation feeds a refiner trained with --border-mask what training fed it: at a pose
     whose object straddles the image's left edge, the render is zero where the crop leaves the
     image; a refiner trained without it sees the whole render there."""
-    from PIL import Image
-
-    from nerfpose.formats.bop_read import read_model_points
-    from nerfpose.pose.checkpoint import load_pose_checkpoint
     from nerfpose.pose.crops import crop_cameras, image_coverage, project_boxes
-    from nerfpose.pose.detections import load_inputs
-    from nerfpose.pose.estimation import PoseEstimator, Timings
-    from nerfpose.pose.renderers import load_renderers
+    from nerfpose.pose.estimation import Timings
 
-    cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow", "border_mask": border_mask}
-    torch.manual_seed(0)
-    refiner = load_pose_checkpoint(save_pose_checkpoint(tmp_path / "r", PoseNetwork("refiner", backbone="narrow"),
-                                                        None, 0, cfg), "cpu", head="refiner")
-    inputs = load_inputs(str(smoke_build), SPLIT)
-    (key, rec), = [(k, r) for k, r in sorted(inputs.images.items()) if r.gt][:1]
-    g = rec.gt[0]
-    points = {g.obj_id: read_model_points(str(smoke_build), g.obj_id)}
-    est = PoseEstimator(None, refiner, load_renderers(str(smoke_build), "mesh", [g.obj_id]), iterations=1, points=points)
-    T = g.T_cam_obj.copy()
-    T[0, 3] = -rec.K[0, 2] * T[2, 3] / rec.K[0, 0]  # the origin projects onto u = 0
-    captured = []
-    hook = refiner.network.register_forward_hook(lambda module, inputs_, output: captured.append(inputs_))
-    try:
-        est.refine(np.asarray(Image.open(rec.rgb_path).convert("RGB")), rec.K, g.obj_id, T)
-    finally:
-        hook.remove()
-    _, rendered = captured[0]
-    K_crop = crop_cameras(rec.K, project_boxes(rec.K, T[None], points[g.obj_id]), *CROP, 1.4)
+    est, rec, g, T, rendered, (W, H) = _refine_at_the_left_edge(smoke_build, tmp_path, border_mask=border_mask)
+    K_crop = crop_cameras(rec.K, project_boxes(rec.K, T[None], est.points[g.obj_id]), *CROP, 1.4)
     whole = est._refiner_input(g.obj_id, K_crop, T[None], Timings())
-    H, W = np.asarray(Image.open(rec.rgb_path)).shape[:2]
     cover = image_coverage(rec.K[None], K_crop, *CROP, (W, H))
     beyond = (cover == 0).expand_as(whole)
     assert beyond.any() and whole[beyond].abs().sum() > 0  # the render reaches beyond the border
