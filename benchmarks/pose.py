@@ -296,19 +296,20 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
             continue
         rgb = np.asarray(Image.open(rec.rgb_path).convert("RGB"))
         for g in gts:
+            cut = box_leaves_image(g.box_obj, rgb.shape[1], rgb.shape[0])
+            normal = inward_normal(g.box_obj, rgb.shape[1], rgb.shape[0]) if per_draw is not None else None
             for T0 in perturb_poses(np.repeat(g.T_cam_obj[None], draws, axis=0), rng, 15.0, 0.01, 0.05):
                 trace: list = []
                 estimator.refine(rgb, rec.K, g.obj_id, T0, iterations=iterations, trace=trace)
                 trace = [T0] + trace + [trace[-1] if trace else T0] * (iterations - len(trace))
                 row = [_errors(T, g.T_cam_obj, syms[g.obj_id]) for T in trace]
                 if per_draw is not None:
-                    normal = inward_normal(g.box_obj, rgb.shape[1], rgb.shape[0])
                     border = ({} if normal is None else {"border_px": [
                         round(v, 3) for v in border_offsets(trace[0], g.T_cam_obj, rec.K, normal)
                         + border_offsets(trace[-1], g.T_cam_obj, rec.K, normal)]})
                     per_draw.append({**border, "scene_id": sid, "im_id": iid, "obj_id": g.obj_id,
                                      "visib_fract": round(float(g.visib_fract), 4),
-                                     "cut": box_leaves_image(g.box_obj, rgb.shape[1], rgb.shape[0]),
+                                     "cut": cut,
                                      "depth_cm": round(100.0 * float(g.T_cam_obj[2, 3]), 3),
                                      "errors": [[round(v, 4) for v in e] for e in row],
                                      "rot_error": _error_rotation(trace[-1], g.T_cam_obj, syms[g.obj_id])

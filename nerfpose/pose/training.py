@@ -455,7 +455,7 @@ class PoseTrainer:
         self.aug_gen = torch.Generator().manual_seed(cfg.seed + 1)
         # its own stream, so that a run without mirroring draws what every earlier run drew
         self.mirror_rng = np.random.default_rng([cfg.seed, 3])
-        self.truncate_rng = np.random.default_rng([cfg.seed, 4])  # likewise for the synthetic cuts
+        self.truncate_rng = np.random.default_rng([cfg.seed, 4])  # likewise for --truncate-augment's cuts
         self.mirror_objects: set[int] = set()
         if cfg.mirror_augment:
             self.mirror_objects = self._mirror_objects(mirror_objects)
@@ -605,10 +605,15 @@ class PoseTrainer:
         return (torch.stack(losses).mean() if with_loss else None), T
 
     @staticmethod
+    def n_real(batch: dict) -> int:
+        """How many of the batch's samples are real (they come first, the synthetic ones after)."""
+        return len(batch["items"]) - len(batch["synthetic"])
+
+    @staticmethod
     def clip_real_boxes(boxes: np.ndarray, batch: dict) -> np.ndarray:
         """``boxes`` with the real samples' cut to their image (crops.clip_boxes); the synthetic
         ones come after them and are composited inside their windows: left whole."""
-        n = len(batch["items"]) - len(batch["synthetic"])
+        n = PoseTrainer.n_real(batch)
         H, W = batch["images"].shape[-2:]
         out = np.array(boxes, dtype=np.float64, copy=True)
         out[:n] = clip_boxes(out[:n], W, H)
@@ -618,7 +623,7 @@ class PoseTrainer:
     def blank_beyond_border(rend: torch.Tensor, batch: dict, K_crop: np.ndarray) -> torch.Tensor:
         """``rend`` with the real samples' renders zero where their crops leave the image (the
         synthetic ones come after them and are composited inside their windows: left whole)."""
-        n = len(batch["items"]) - len(batch["synthetic"])  # real samples come first
+        n = PoseTrainer.n_real(batch)
         H, W = batch["images"].shape[-2:]
         w, h = rend.shape[-1], rend.shape[-2]
         cover = image_coverage(batch["K"][:n], K_crop[:n], w, h, (W, H)).to(rend.device, rend.dtype)
