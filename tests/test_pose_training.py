@@ -353,8 +353,8 @@ def test_cli_noise_ramp_is_saved_and_fixed_on_resume(data, tmp_path, capsys):
 @pytest.mark.parametrize("field,value,message", [
     ("lr", float("inf"), "--lr inf"), ("lr", 0.0, "--lr 0.0"), ("minutes", float("inf"), "--minutes inf"),
     ("warmup_steps", -5, "--warmup-steps -5"), ("rotation_weight", float("inf"), "--rotation-weight inf"),
-    ("xy_output_scale", float("nan"), "--xy-output-scale nan"), ("depth_noise", float("nan"), "depth_noise nan"),
-    ("rot_noise_deg", -1.0, "rot_noise_deg -1.0"), ("threads", -1, "--threads -1"),
+    ("xy_output_scale", float("nan"), "--xy-output-scale nan"), ("depth_noise", float("nan"), "--depth-noise nan"),
+    ("rot_noise_deg", -1.0, "--rot-noise -1.0"), ("threads", -1, "--threads -1"),
     ("checkpoint_every", -5, "--checkpoint-every -5"), ("seed", -1, "--seed -1"),
     ("weight_decay", -1.0, "--weight-decay -1.0"), ("weight_decay", float("inf"), "--weight-decay inf")])
 def test_non_finite_or_negative_settings_are_refused(field, value, message):
@@ -673,3 +673,48 @@ def test_cli_crop_in_image_is_saved_kept_by_init_fixed_on_resume_and_refiner_onl
     old = TrainConfig().to_dict()
     del old["crop_in_image"]  # a run written before the option existed: whole boxes
     assert TrainConfig.from_dict(old).crop_in_image is False
+
+
+def test_cli_refiner_noise_and_iterations_are_saved_fixed_on_resume_and_not_inherited(data, tmp_path, capsys):
+    """--rot-noise, --xy-noise, --depth-noise, --train-iterations: the refiner's training perturbation
+    and passes per sample (e.g. a refiner for the last iteration, trained at the residuals' size)."""
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--stage", "refiner", "--renderer", "mesh", "--backbone",
+              "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet", "--seed", "4"]
+    small = ["--rot-noise", "5", "--xy-noise", "0.004", "--depth-noise", "0.02", "--train-iterations", "1"]
+    run = str(tmp_path / "small")
+    assert main(common + ["--out", run, *small, "--steps", "1"]) == 0
+    saved = read_pose_payload(run)["train_config"]
+    assert (saved["rot_noise_deg"], saved["xy_noise_m"], saved["depth_noise"], saved["refiner_iterations"]) == (5.0, 0.004, 0.02, 1)
+    capsys.readouterr()
+    assert main(common + ["--out", run, "--resume", "--rot-noise", "6", "--steps", "2"]) == 2
+    assert "--rot-noise 6.0 (the run's: 5.0)" in capsys.readouterr().err
+    assert main(common + ["--out", run, "--resume", "--train-iterations", "3", "--steps", "2"]) == 2
+    assert "--train-iterations 3 (the run's: 1)" in capsys.readouterr().err
+    assert main(common + ["--out", run, "--resume", *small, "--steps", "2"]) == 0
+    assert read_pose_payload(run)["step"] == 2
+    assert main(common + ["--init", run, "--steps", "1", "--out", str(tmp_path / "ft")]) == 0
+    ft = read_pose_payload(tmp_path / "ft")["train_config"]
+    assert (ft["rot_noise_deg"], ft["xy_noise_m"], ft["depth_noise"], ft["refiner_iterations"]) == (15.0, 0.01, 0.05, 3)
+    capsys.readouterr()
+    assert main(common + ["--out", str(tmp_path / "zero"), "--train-iterations", "0", "--steps", "1"]) == 2
+    assert "--train-iterations 0: expected >= 1" in capsys.readouterr().err
+    coarse = [a if a != "refiner" else "coarse" for a in common]
+    assert main(coarse + ["--out", str(tmp_path / "coarse"), "--rot-noise", "5", "--steps", "1"]) == 2
+    assert "only the refiner" in capsys.readouterr().err
+    assert not (tmp_path / "zero").exists() and not (tmp_path / "coarse").exists()
+
+
+@pytest.mark.parametrize("iterations", [1, 3])
+def test_train_iterations_is_the_number_of_renders_per_sample_and_step(data, iterations):
+    root, samples, renderers = data
+    trainer = PoseTrainer(_config(root, seed=3, refiner_iterations=iterations), samples, renderers)
+    real, calls = trainer.render_estimates, []
+
+    def counted(batch, K_crop, T):
+        calls.append(len(T))
+        return real(batch, K_crop, T)
+
+    trainer.render_estimates = counted
+    rec = trainer.train_step()
+    assert calls == [4] * iterations and np.isfinite(rec["loss"])

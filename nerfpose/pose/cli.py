@@ -110,6 +110,16 @@ def add_train_parser(verbs) -> None:
                    "curriculum; the depth noise stays whole; default 0: the full noise from the start)")
     p.add_argument("--noise-ramp-start", type=float, default=None, metavar="F",
                    help="with --noise-ramp: the fraction of the rotation and xy noise at step 0 (default 0)")
+    p.add_argument("--rot-noise", type=float, default=None, metavar="DEG",
+                   help="refiner: std of the training perturbation's rotation per Euler axis, degrees (default 15, "
+                   "MegaPose's; not taken from an --init run)")
+    p.add_argument("--xy-noise", type=float, default=None, metavar="M",
+                   help="refiner: std of its image-plane translation, metres (default 0.01; not taken from an --init run)")
+    p.add_argument("--depth-noise", type=float, default=None, metavar="R",
+                   help="refiner: std of its log depth ratio (default 0.05; not taken from an --init run)")
+    p.add_argument("--train-iterations", type=int, default=None, metavar="N",
+                   help="refiner: render-and-compare iterations per training sample, each scored (default 3, "
+                   "MegaPose's; not taken from an --init run)")
     p.add_argument("--border-mask", action="store_true",
                    help="refiner: blank the render where its crop lies beyond the image's border, as the observed "
                    "crop is there, so a cut object is cut alike in both (default off; with --init the earlier run's)")
@@ -147,6 +157,8 @@ _RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "
                                              "rotation_weight", "xy_output_scale", "render_input", "render_views",
                                              "weight_decay", "partial_repeat", "mirror_augment",
                                              "truncate_augment")},
+                 "rot_noise": "rot_noise_deg", "xy_noise": "xy_noise_m", "depth_noise": "depth_noise",
+                 "train_iterations": "refiner_iterations",
                  "noise_ramp": "noise_ramp_steps", "noise_ramp_start": "noise_ramp_start",
                  "crop": "crop_size", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
 
@@ -193,6 +205,8 @@ def train_config_from_args(args):
                  "render_input": args.render_input, "render_views": args.render_views,
                  "view_angle_deg": args.view_angle,
                  "noise_ramp_steps": args.noise_ramp, "noise_ramp_start": args.noise_ramp_start,
+                 "rot_noise_deg": args.rot_noise, "xy_noise_m": args.xy_noise, "depth_noise": args.depth_noise,
+                 "refiner_iterations": args.train_iterations,
                  "crop_size": tuple(args.crop) if args.crop else None}
     for k, v in overrides.items():
         if v is not None:

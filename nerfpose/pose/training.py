@@ -199,9 +199,15 @@ class TrainConfig:
             raise PoseInputError(f"--rotation-weight {self.rotation_weight}: expected a finite number > 0")
         if self.xy_output_scale is not None and not 0 < self.xy_output_scale < math.inf:
             raise PoseInputError(f"--xy-output-scale {self.xy_output_scale}: expected a finite number > 0")
-        for name, v in (("rot_noise_deg", self.rot_noise_deg), ("xy_noise_m", self.xy_noise_m), ("depth_noise", self.depth_noise)):
+        for name, v in (("--rot-noise", self.rot_noise_deg), ("--xy-noise", self.xy_noise_m), ("--depth-noise", self.depth_noise)):
             if not 0 <= v < math.inf:
                 raise PoseInputError(f"{name} {v}: expected a finite number >= 0")
+        if self.refiner_iterations < 1:
+            raise PoseInputError(f"--train-iterations {self.refiner_iterations}: expected >= 1")
+        if self.stage != "refiner" and (self.rot_noise_deg, self.xy_noise_m, self.depth_noise,
+                                        self.refiner_iterations) != (15.0, 0.01, 0.05, 3):
+            raise PoseInputError("--rot-noise, --xy-noise, --depth-noise, --train-iterations: only the refiner's "
+                                 "inputs are perturbed and iterated")
         if self.noise_ramp_steps < 0:
             raise PoseInputError(f"--noise-ramp {self.noise_ramp_steps}: expected a number of steps >= 0 (0: no ramp)")
         if not 0.0 <= self.noise_ramp_start <= 1.0:
