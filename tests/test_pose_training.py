@@ -718,3 +718,22 @@ def test_train_iterations_is_the_number_of_renders_per_sample_and_step(data, ite
     trainer.render_estimates = counted
     rec = trainer.train_step()
     assert calls == [4] * iterations and np.isfinite(rec["loss"])
+
+
+def test_cli_crop_scale_is_saved_fixed_on_resume_and_given_over_an_init(data, tmp_path, capsys):
+    root, _, _ = data
+    common = ["pose", "train", "--dataset", str(root), "--stage", "refiner", "--renderer", "mesh", "--backbone",
+              "narrow", "--crop", str(CROP[0]), str(CROP[1]), "--batch-size", "2", "--quiet", "--seed", "4"]
+    run = str(tmp_path / "tight")
+    assert main(common + ["--out", run, "--crop-scale", "1.15", "--steps", "1"]) == 0
+    assert read_pose_payload(run)["train_config"]["crop_scale"] == 1.15
+    capsys.readouterr()
+    assert main(common + ["--out", run, "--resume", "--crop-scale", "1.4", "--steps", "2"]) == 2
+    assert "--crop-scale 1.4 (the run's: 1.15)" in capsys.readouterr().err
+    assert main(common + ["--init", run, "--steps", "1", "--out", str(tmp_path / "kept")]) == 0
+    assert read_pose_payload(tmp_path / "kept")["train_config"]["crop_scale"] == 1.15
+    assert main(common + ["--init", run, "--crop-scale", "1.3", "--steps", "1", "--out", str(tmp_path / "given")]) == 0
+    assert read_pose_payload(tmp_path / "given")["train_config"]["crop_scale"] == 1.3
+    capsys.readouterr()
+    assert main(common + ["--out", str(tmp_path / "small"), "--crop-scale", "0.9", "--steps", "1"]) == 2
+    assert "--crop-scale 0.9: expected a finite factor >= 1" in capsys.readouterr().err

@@ -65,6 +65,9 @@ def add_train_parser(verbs) -> None:
     p.add_argument("--minutes", type=float, default=None, help="budget of training time, minutes (a total: with --resume the earlier runs' time counts)")
     p.add_argument("--backbone", default=None, help="resnet34 (default) | resnet18 | narrow")
     p.add_argument("--crop", type=int, nargs=2, default=None, metavar=("W", "H"), help="crop size (default 64 48; with --init the earlier run's)")
+    p.add_argument("--crop-scale", type=float, default=None, metavar="F",
+                   help="crop camera's box growth: the crop spans F times the box (default 1.4, MegaPose's; with "
+                   "--init the earlier run's)")
     p.add_argument("--batch-size", type=int, default=None, help="object samples per step (default 16)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate after warm-up (default 1e-4)")
     p.add_argument("--warmup-steps", type=int, default=None, help="linear warm-up steps (default 100)")
@@ -160,7 +163,7 @@ _RESUME_FIXED = {**{name: name for name in ("split", "backbone", "batch_size", "
                  "rot_noise": "rot_noise_deg", "xy_noise": "xy_noise_m", "depth_noise": "depth_noise",
                  "train_iterations": "refiner_iterations",
                  "noise_ramp": "noise_ramp_steps", "noise_ramp_start": "noise_ramp_start",
-                 "crop": "crop_size", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
+                 "crop": "crop_size", "crop_scale": "crop_scale", "scenes": "scene_ids", "view_angle": "view_angle_deg"}  # argument name -> TrainConfig field
 
 
 def resume_conflicts(args, cfg) -> list[str]:
@@ -207,7 +210,7 @@ def train_config_from_args(args):
                  "noise_ramp_steps": args.noise_ramp, "noise_ramp_start": args.noise_ramp_start,
                  "rot_noise_deg": args.rot_noise, "xy_noise_m": args.xy_noise, "depth_noise": args.depth_noise,
                  "refiner_iterations": args.train_iterations,
-                 "crop_size": tuple(args.crop) if args.crop else None}
+                 "crop_size": tuple(args.crop) if args.crop else None, "crop_scale": args.crop_scale}
     for k, v in overrides.items():
         if v is not None:
             setattr(cfg, k, v)
@@ -304,7 +307,7 @@ def prepare_training(args):
         earlier = init.train_config
         if args.crop is None and earlier.get("crop_size"):
             cfg.crop_size = tuple(int(v) for v in earlier["crop_size"])
-        if "crop_scale" in earlier:
+        if args.crop_scale is None and "crop_scale" in earlier:
             cfg.crop_scale = float(earlier["crop_scale"])
         if cfg.stage == "refiner":
             for key, given in (("loss_scale", args.loss_scale), ("rotation_weight", args.rotation_weight)):

@@ -168,6 +168,8 @@ class TrainConfig:
         w, h = self.crop_size
         if w < 16 or h < 16:
             raise PoseInputError(f"--crop {w} {h}: expected at least 16 x 16 pixels")
+        if not 1.0 <= self.crop_scale < math.inf:
+            raise PoseInputError(f"--crop-scale {self.crop_scale}: expected a finite factor >= 1 (the crop holds the box)")
         if self.batch_size < 1:
             raise PoseInputError(f"--batch-size {self.batch_size}: expected >= 1")
         if self.steps is None and self.minutes is None:
