@@ -24,7 +24,8 @@ shaders: glass, metal, ...):
 
 Checkpoints: ``--coarse`` / ``--refiner`` (run folders), or, when not given, small narrow ones
 trained here on ``train_pbr`` with the mesh renderer for ``--train-minutes`` each. Several
-``--refiner`` runs refine together with the mean of their updates (``nerfpose/pose/ensemble.py``).
+``--refiner`` runs refine together with the mean of their updates (``nerfpose/pose/ensemble.py``);
+``--final-refiner`` runs the last iteration instead (``nerfpose pose estimate --final-refiner``).
 
 Run: ``.venv/bin/python benchmarks/pose.py [--dataset build/default] [--coarse RUN --refiner RUN [--nerf-refiner RUN]]
 [--train-minutes 4] [--renderers mesh,nerf] [--nerf-root DIR] [--parts a,b] [--out benchmarks/out/pose.json]``.
@@ -330,11 +331,12 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
 
 def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str, out_dir: Path,
              families: dict[int, str], nerf_root: str | None, device: str, pose_hypotheses: int = 1,
-             mirror_average: bool = False) -> dict:
+             mirror_average: bool = False, final_refiner: list[str] | None = None) -> dict:
     csv = out_dir / f"results_{renderer}.csv"
     t0 = time.perf_counter()
     s = estimate_dataset(dataset, split, renderer, coarse, refiner, str(csv), nerf_root=nerf_root,
-                         device=device, progress=False, pose_hypotheses=pose_hypotheses, mirror_average=mirror_average)
+                         device=device, progress=False, pose_hypotheses=pose_hypotheses, mirror_average=mirror_average,
+                         final_refiner=final_refiner)
     wall = time.perf_counter() - t0
     ev = run_eval(str(csv), dataset, out_dir=str(out_dir / f"eval_{renderer}"), split=split, echo=False)
     per_fam: dict[str, dict] = {}
@@ -363,6 +365,10 @@ def markdown(res: dict) -> str:
          f"{res['threads']} torch threads)", ""]
     L += [f"Checkpoints: coarse `{res['coarse']}`, refiner `{res['refiner']}`"
           + (f" (nerf rows: `{res['nerf_refiner']}`)" if res.get("nerf_refiner") not in (None, res["refiner"]) else ""), ""]
+    if res.get("final_refiner") or res.get("nerf_final_refiner"):
+        L += [f"The last iteration runs the final refiner `{res.get('final_refiner')}`"
+              + (f" (nerf rows: `{res['nerf_final_refiner']}`)"
+                 if res.get("nerf_final_refiner") != res.get("final_refiner") else "") + ".", ""]
     if res["split"] != "test":
         L += [f"Note: split `{res['split']}` is not held out: networks trained here (or by default) saw these images.", ""]
     if res.get("mirror_average"):
@@ -463,6 +469,10 @@ def main(argv=None) -> int:
                     help="refiner run(s); several refine with the mean of their updates (nerfpose/pose/ensemble.py)")
     ap.add_argument("--nerf-refiner", default=None, nargs="+", metavar="RUN",
                     help="refiner(s) for the nerf renderer's rows (e.g. fine-tuned on NeRF renders; default --refiner)")
+    ap.add_argument("--final-refiner", default=None, nargs="+", metavar="RUN",
+                    help="refiner(s) for the last iteration instead of --refiner (`pose estimate --final-refiner`)")
+    ap.add_argument("--nerf-final-refiner", default=None, nargs="+", metavar="RUN",
+                    help="the same for the nerf renderer's rows (default --final-refiner)")
     ap.add_argument("--train-minutes", type=float, default=4.0, help="per network, when --coarse/--refiner are not given")
     ap.add_argument("--renderers", default="mesh,nerf")
     ap.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default DATASET/nerf)")
@@ -502,9 +512,10 @@ def main(argv=None) -> int:
         resolve_device(args.device)
         if args.coarse:
             load_pose_checkpoint(args.coarse, "cpu", head="coarse")
-        for runs in (args.refiner, args.nerf_refiner):
+        for runs, option in ((args.refiner, "--refiner"), (args.nerf_refiner, "--nerf-refiner"),
+                             (args.final_refiner, "--final-refiner"), (args.nerf_final_refiner, "--nerf-final-refiner")):
             if runs:
-                load_refiners(runs, "cpu")
+                load_refiners(runs, "cpu", option)
     except PoseInputError as exc:
         print(f"benchmarks/pose.py: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
@@ -534,12 +545,16 @@ def main(argv=None) -> int:
     if refiner is None:
         refiner = [str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))]
     nerf_refiner = args.nerf_refiner or refiner
+    final, nerf_final = args.final_refiner, args.nerf_final_refiner or args.final_refiner
 
     res = {"dataset": args.dataset, "split": split, "scenes": args.scenes, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": " + ".join(refiner), "nerf_refiner": " + ".join(nerf_refiner),
+           "final_refiner": " + ".join(final) if final else None,
+           "nerf_final_refiner": " + ".join(nerf_final) if nerf_final else None,
            "families": {str(k): v for k, v in families.items()}, "parts": sorted(parts), "pose_hypotheses": args.pose_hypotheses,
            "iterations": args.iterations, "mirror_average": [],
-           "training": [training_cost(c) for c in dict.fromkeys((coarse, *refiner, *nerf_refiner)) if c],
+           "training": [training_cost(c) for c in dict.fromkeys((coarse, *refiner, *nerf_refiner, *(final or ()),
+                                                                  *(nerf_final or ()))) if c],
            "renderers": {}}
     inputs = load_inputs(args.dataset, split)
     info = read_models_info(args.dataset)
@@ -558,8 +573,11 @@ def main(argv=None) -> int:
             print(f"{r}: skipped ({res['renderers'][r]['skipped']})", file=sys.stderr)
             continue
         refiner_r = nerf_refiner if r == "nerf" else refiner
+        final_r = nerf_final if r == "nerf" else final
         ck_r = load_refiners(refiner_r, args.device)
-        est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points, mirror_average=res["mirror_average"])
+        ck_f = load_refiners(final_r, args.device) if final_r else None
+        est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points, mirror_average=res["mirror_average"],
+                            final_refiner=ck_f)
         scene_ids = None if args.scenes is None else set(args.scenes)
         draws_r: list | None = [] if args.per_draw else None
         rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, args.iterations,
@@ -571,7 +589,7 @@ def main(argv=None) -> int:
             rr["refiner_alone"]["visibility"] = visibility_split(draws_r, families)
         if "b" in parts:
             rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device,
-                                      args.pose_hypotheses, args.mirror_average)
+                                      args.pose_hypotheses, args.mirror_average, final_r)
         rr["wall_s"] = time.perf_counter() - t0
         res["renderers"][r] = rr
         print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)

@@ -308,7 +308,7 @@ def test_a_crop_in_image_refiner_is_cropped_about_the_part_the_image_shows(smoke
     assert whole_box[0, 0] < 0 and cut_box[0, 0] == 0  # the box leaves the image on the left
     want = {}
     for name, box in (("cut", cut_box), ("whole", whole_box)):
-        want[name] = est._refiner_input(g.obj_id, crop_cameras(rec.K, box, *CROP, 1.4), T[None], Timings())
+        want[name] = est._refiner_input(est.refiner, g.obj_id, crop_cameras(rec.K, box, *CROP, 1.4), T[None], Timings())
     assert not torch.equal(want["cut"], want["whole"])
     torch.testing.assert_close(rendered, want["cut" if crop_in_image else "whole"], rtol=0, atol=0)
 
@@ -323,8 +323,47 @@ def test_a_border_masked_refiner_sees_the_render_blanked_beyond_the_image(smoke_
 
     est, rec, g, T, rendered, (W, H) = _refine_at_the_left_edge(smoke_build, tmp_path, border_mask=border_mask)
     K_crop = crop_cameras(rec.K, project_boxes(rec.K, T[None], est.points[g.obj_id]), *CROP, 1.4)
-    whole = est._refiner_input(g.obj_id, K_crop, T[None], Timings())
+    whole = est._refiner_input(est.refiner, g.obj_id, K_crop, T[None], Timings())
     cover = image_coverage(rec.K[None], K_crop, *CROP, (W, H))
     beyond = (cover == 0).expand_as(whole)
     assert beyond.any() and whole[beyond].abs().sum() > 0  # the render reaches beyond the border
     torch.testing.assert_close(rendered, whole * cover if border_mask else whole, rtol=0, atol=0)
+
+
+def test_a_final_refiner_runs_the_last_iterations_at_its_own_crop(smoke_build, checkpoints, tmp_path, capsys):
+    """--final-refiner B: the last --final-iterations iterations run B instead of --refiner. With an
+    identity refiner (zero head) before it, three iterations are B's one from the initial pose; B
+    works at its own crop size; an identity final refiner leaves the first iterations' pose."""
+    torch.manual_seed(4)
+    net = PoseNetwork("refiner", backbone="narrow", render_channels=3)
+    torch.nn.init.normal_(net.head.weight, std=0.05)
+    torch.nn.init.normal_(net.head.bias, std=0.05)
+    cfg = {"crop_size": [40, 30], "crop_scale": 1.2, "renderer": "mesh", "backbone": "narrow"}
+    moving = str(save_pose_checkpoint(tmp_path / "moving", net, None, 0, cfg))
+    identity = str(checkpoints["refiner"])
+    init = ["--init-poses", str(tmp_path / "init.csv")]
+    _gt_init_poses(smoke_build, tmp_path / "init.csv")
+
+    def refined(name, *extra):
+        out = tmp_path / f"{name}.csv"
+        rc, err = _estimate(smoke_build, checkpoints, out, *init, *extra, capsys=capsys)
+        assert rc == 0, err
+        return {(e.scene_id, e.im_id, e.obj_id): np.concatenate([e.R.ravel(), e.t]) for e in read_results(str(out))}
+
+    once = refined("once", "--refiner", moving, "--iterations", "1")
+    for name, extra in (("last", ("--refiner", identity, "--final-refiner", moving, "--iterations", "3")),
+                        ("first", ("--refiner", moving, "--final-refiner", identity, "--iterations", "3",
+                                   "--final-iterations", "2"))):
+        got = refined(name, *extra)
+        assert got.keys() == once.keys()
+        for k in once:
+            np.testing.assert_allclose(got[k], once[k], atol=1e-9)
+    twice = refined("twice", "--refiner", moving, "--iterations", "2")
+    assert max(float(np.abs(twice[k] - once[k]).max()) for k in once) > 1e-6  # so the order is seen
+
+    for extra, named in ((("--final-refiner", str(checkpoints["coarse"])), "--final-refiner"),
+                         (("--final-refiner", moving, "--final-iterations", "0"), "--final-iterations 0"),
+                         (("--final-iterations", "2"), "only with --final-refiner")):
+        out = tmp_path / "bad.csv"
+        rc, err = _estimate(smoke_build, checkpoints, out, *init, "--refiner", identity, *extra, capsys=capsys)
+        assert rc == 2 and named in err and len(err.strip().splitlines()) == 1 and not out.exists(), err

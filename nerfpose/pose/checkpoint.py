@@ -134,9 +134,11 @@ def load_pose_checkpoint(path: str | Path, device: str | torch.device = "auto", 
         path=ckpt, optimizer_state=payload.get("optimizer"), extra=extra)
 
 
-def check_checkpoints(coarse: PoseCheckpoint | None, refiner: PoseCheckpoint) -> None:
+def check_checkpoints(coarse: PoseCheckpoint | None, refiner: PoseCheckpoint,
+                      final_refiner: PoseCheckpoint | None = None) -> None:
     """Heads, crop sizes and render channels must be usable together (PoseInputError otherwise)."""
-    for ck, head, opt in ((coarse, "coarse", "--coarse"), (refiner, "refiner", "--refiner")):
+    for ck, head, opt in ((coarse, "coarse", "--coarse"), (refiner, "refiner", "--refiner"),
+                          (final_refiner, "refiner", "--final-refiner")):
         if ck is None:
             continue
         if ck.head != head:

@@ -54,25 +54,28 @@ def inputs_of(ck: PoseCheckpoint) -> dict:
             "view_angle_deg": float(ck.train_config.get("view_angle_deg", DEFAULT_VIEW_ANGLE_DEG)) if views > 1 else None}
 
 
-def combine_refiners(checkpoints: list[PoseCheckpoint]) -> PoseCheckpoint:
+def combine_refiners(checkpoints: list[PoseCheckpoint], option: str = "--refiner") -> PoseCheckpoint:
     """One PoseCheckpoint whose network is the members' mean (a single member is returned as is).
 
     The result keeps the first member's facts (path, step, training config) and lists every
     member's path and step in ``extra["members"]``. Members that fail ``check_checkpoints`` as a
     refiner, or that see other inputs than the first, are a PoseInputError naming the file and
-    the field.
+    the field, and errors name the members as given to ``option`` (``--refiner`` or ``--final-refiner``).
     """
     if not checkpoints:
-        raise PoseInputError("--refiner: expected at least one refiner checkpoint")
+        raise PoseInputError(f"{option}: expected at least one refiner checkpoint")
     for ck in checkpoints:  # each on its own: head, crop size, render channels
-        check_checkpoints(None, ck)
+        if option.endswith("final-refiner"):  # --final-refiner, --nerf-final-refiner
+            check_checkpoints(None, None, ck)
+        else:
+            check_checkpoints(None, ck)
     if len(checkpoints) == 1:
         return checkpoints[0]
     first = inputs_of(checkpoints[0])
     for ck in checkpoints[1:]:
         for key, value in inputs_of(ck).items():
             if value != first[key]:
-                raise PoseInputError(f"{ck.path}: {key} {value}, but the first --refiner "
+                raise PoseInputError(f"{ck.path}: {key} {value}, but the first {option} "
                                      f"({checkpoints[0].path}) has {first[key]}: refiners used together must see the same inputs")
     members = [{"path": str(ck.path), "step": ck.step} for ck in checkpoints]
     net = RefinerEnsemble([ck.network for ck in checkpoints]).eval()
@@ -80,11 +83,11 @@ def combine_refiners(checkpoints: list[PoseCheckpoint]) -> PoseCheckpoint:
                                extra={**checkpoints[0].extra, "members": members})
 
 
-def load_refiners(paths, device: str | torch.device = "auto") -> PoseCheckpoint:
+def load_refiners(paths, device: str | torch.device = "auto", option: str = "--refiner") -> PoseCheckpoint:
     """``paths`` (one run folder/checkpoint or several) loaded and combined by ``combine_refiners``.
 
-    Loaded without a head check so a coarse checkpoint among them is named as given to --refiner.
+    Loaded without a head check so a coarse checkpoint among them is named as given to ``option``.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
-    return combine_refiners([load_pose_checkpoint(p, device) for p in paths])
+    return combine_refiners([load_pose_checkpoint(p, device) for p in paths], option)

@@ -10,7 +10,9 @@
    (highest logit) goes on;
 2. refiner, ``iterations`` times: crop camera from the current pose's projected model box,
    observed crop, render at K', network, ``update.apply_refiner_update``; the pose is detached
-   between iterations (inference runs under ``torch.no_grad`` anyway).
+   between iterations (inference runs under ``torch.no_grad`` anyway). With a ``final_refiner``
+   the last ``final_iterations`` of them run that network instead (its own crop size and scale):
+   a refiner trained on the small residuals the first iterations leave, at a larger crop.
 
 With ``pose_hypotheses`` = K > 1 (MegaPose's ``n_pose_hypotheses``, its "multi-hypothesis"
 models) the K best coarse hypotheses are refined each, and the coarse network scores the K
@@ -84,10 +86,14 @@ class PoseEstimator:
     def __init__(self, coarse: PoseCheckpoint | None, refiner: PoseCheckpoint, renderers: dict,
                  iterations: int = 3, points: dict[int, np.ndarray] | None = None,
                  batch_size: int = 104, max_points: int = 2000, seed: int = 0, pose_hypotheses: int = 1,
-                 symmetries: dict[int, np.ndarray] | None = None, mirror_average=()):
-        check_checkpoints(coarse, refiner)
+                 symmetries: dict[int, np.ndarray] | None = None, mirror_average=(),
+                 final_refiner: PoseCheckpoint | None = None, final_iterations: int = 1):
+        check_checkpoints(coarse, refiner, final_refiner)
         if int(iterations) < 0:
             raise ValueError(f"iterations: expected >= 0, got {iterations}")
+        if int(final_iterations) < 1:
+            raise PoseInputError(f"--final-iterations {final_iterations}: expected >= 1")
+        self.final_refiner, self.final_iterations = final_refiner, int(final_iterations)
         n_rot = hypotheses.N_COARSE_ROTATIONS
         if not 1 <= int(pose_hypotheses) <= n_rot:
             raise ValueError(f"pose_hypotheses: expected 1 to {n_rot} (the coarse hypotheses), got {pose_hypotheses}")
@@ -96,9 +102,10 @@ class PoseEstimator:
         self.pose_hypotheses = int(pose_hypotheses)
         self.symmetries = {int(o): np.asarray(S, dtype=np.float64) for o, S in (symmetries or {}).items()}
         self.mirror_average = {int(o) for o in mirror_average}
-        if self.mirror_average and int(getattr(refiner.network, "render_views", 1)) != 1:
-            raise PoseInputError(f"mirror average: the refiner sees {refiner.network.render_views} rendered views; "
-                                 "the mirror applies to a refiner of one view")
+        for ck in (refiner, final_refiner):
+            if ck is not None and self.mirror_average and int(getattr(ck.network, "render_views", 1)) != 1:
+                raise PoseInputError(f"mirror average: the refiner {ck.path} sees {ck.network.render_views} rendered "
+                                     "views; the mirror applies to a refiner of one view")
         self.device = next(refiner.network.parameters()).device
         rng = np.random.default_rng(seed)
         self.points: dict[int, np.ndarray] = {}
@@ -178,9 +185,16 @@ class PoseEstimator:
         tm.n_hypotheses += len(T)
         return T, logits
 
-    def _refiner_input(self, obj_id: int, K_crop: np.ndarray, T: np.ndarray, tm: Timings) -> torch.Tensor:
-        """The refiner's rendered input at the estimate T (1, 4, 4): one render, or its views."""
-        ck = self.refiner
+    def refiner_at(self, i: int, n: int) -> PoseCheckpoint:
+        """The network of iteration ``i`` (0-based) of ``n``: the final refiner for the last
+        ``final_iterations``, if there is one, else the refiner."""
+        if self.final_refiner is not None and i >= n - self.final_iterations:
+            return self.final_refiner
+        return self.refiner
+
+    def _refiner_input(self, ck: PoseCheckpoint, obj_id: int, K_crop: np.ndarray, T: np.ndarray,
+                       tm: Timings) -> torch.Tensor:
+        """``ck``'s rendered input at the estimate T (1, 4, 4): one render, or its views."""
         w, h = ck.crop_size
         V = int(getattr(ck.network, "render_views", 1))
         angle = float(ck.train_config.get("view_angle_deg", DEFAULT_VIEW_ANGLE_DEG))
@@ -194,11 +208,11 @@ class PoseEstimator:
     def refine_pose(self, image: torch.Tensor, K: np.ndarray, obj_id: int, T_init: np.ndarray,
                     tm: Timings, iterations: int | None = None, trace: list | None = None) -> np.ndarray:
         """``iterations`` refiner steps from ``T_init``; ``trace`` collects the pose after each."""
-        ck = self.refiner
-        w, h = ck.crop_size
         T = np.asarray(T_init, dtype=np.float64).reshape(1, 4, 4).copy()
         n = self.iterations if iterations is None else int(iterations)
-        for _ in range(n):
+        for i in range(n):
+            ck = self.refiner_at(i, n)
+            w, h = ck.crop_size
             try:
                 box = crops.project_boxes(K, T, self.points[int(obj_id)])
                 if ck.train_config.get("crop_in_image", False):  # as the refiner was trained (TrainConfig)
@@ -210,7 +224,7 @@ class PoseEstimator:
                 tm.per_iteration.append({"stopped": "pose behind the camera"})
                 break
             observed = crops.crop_images(image, K[None], K_crop, w, h)
-            rendered = self._refiner_input(obj_id, K_crop, T, tm)
+            rendered = self._refiner_input(ck, obj_id, K_crop, T, tm)
             if ck.train_config.get("border_mask", False):  # as the refiner was trained (TrainConfig)
                 rendered = rendered * crops.image_coverage(K[None], K_crop, w, h, (image.shape[-1], image.shape[-2]))
             if int(obj_id) in self.mirror_average:  # both passes in one batch, then their mean
@@ -286,7 +300,8 @@ def _silhouettes(renderers: dict, K: np.ndarray, poses: list[tuple[int, np.ndarr
 def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str | None, refiner: str | list[str],
                      out_csv: str, iterations: int = 3, detections: str = "gt", init_poses: str | None = None,
                      viz_dir: str | None = None, nerf_root: str | None = None, device: str = "auto",
-                     progress: bool = True, pose_hypotheses: int = 1, mirror_average: bool = False) -> dict:
+                     progress: bool = True, pose_hypotheses: int = 1, mirror_average: bool = False,
+                     final_refiner: str | list[str] | None = None, final_iterations: int = 1) -> dict:
     """Estimate every target of ``<dataset>/<split>`` and write a BOP19 results CSV.
 
     Every input is checked first (dataset index and split, detections or initial poses,
@@ -297,6 +312,7 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     image's objects (image decoding excluded). With ``mirror_average`` the refiner's updates of
     every object whose model has a mirror plane are averaged with the mirrored inputs' (``mirror.py``);
     the summary lists those objects (``mirror_average``) and the others (``mirror_skipped``).
+    ``final_refiner`` (one checkpoint or several, as ``refiner``) runs the last ``final_iterations``.
     Returns a summary with the mean per-object timings.
     """
     from pathlib import Path
@@ -321,7 +337,10 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     dev = resolve_device(device)
     ck_refiner = load_refiners(refiner, dev)  # several: the mean of their updates (ensemble.py)
     ck_coarse = load_pose_checkpoint(coarse, dev) if (coarse is not None and init_poses is None) else None
-    check_checkpoints(ck_coarse, ck_refiner)
+    ck_final = load_refiners(final_refiner, dev, "--final-refiner") if final_refiner else None
+    check_checkpoints(ck_coarse, ck_refiner, ck_final)
+    if int(final_iterations) < 1:
+        raise PoseInputError(f"--final-iterations {final_iterations}: expected >= 1")
     obj_ids = sorted({t.obj_id for t in inputs.targets})
     renderers = load_renderers(dataset, renderer_kind, obj_ids, nerf_root=nerf_root, device=str(dev))
     try:
@@ -353,7 +372,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
         raise PoseInputError(f"--out {out_csv}: is a folder, expected a results CSV path")
     estimator = PoseEstimator(ck_coarse, ck_refiner, renderers, iterations=iterations, points=points,
                               pose_hypotheses=pose_hypotheses, symmetries=symmetries,
-                              mirror_average=[o for o, ok in mirrored.items() if ok])
+                              mirror_average=[o for o, ok in mirrored.items() if ok],
+                              final_refiner=ck_final, final_iterations=final_iterations)
 
     # ---- work, object by object (one progress bar each), timed per image
     from tqdm import tqdm
@@ -410,6 +430,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
             "per_estimate": [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, **tm}
                              for t, _, _, tm in results], "device": str(dev), "renderer": renderer_kind,
             "refiner_step": ck_refiner.step, "refiners": ck_refiner.extra.get("members") or [{"path": str(ck_refiner.path), "step": ck_refiner.step}],
+            "final_refiners": (ck_final.extra.get("members") or [{"path": str(ck_final.path), "step": ck_final.step}])
+            if ck_final else [], "final_iterations": int(final_iterations) if ck_final else 0,
             "coarse_step": ck_coarse.step if ck_coarse else None,
             "pose_hypotheses": int(pose_hypotheses),
             "mirror_average": sorted(o for o, ok in mirrored.items() if ok),
