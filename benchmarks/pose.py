@@ -53,7 +53,7 @@ from nerfpose.eval.report import run_eval  # noqa: E402
 from nerfpose.formats.bop_read import read_model_points, read_models_info  # noqa: E402
 from nerfpose.pose.checkpoint import load_pose_checkpoint, resolve_device  # noqa: E402
 from nerfpose.pose.detections import load_inputs  # noqa: E402
-from nerfpose.pose.ensemble import load_refiners  # noqa: E402
+from nerfpose.pose.ensemble import load_refiner_groups  # noqa: E402
 from nerfpose.pose.errors import PoseInputError  # noqa: E402
 from nerfpose.pose.hypotheses import N_COARSE_ROTATIONS, rotation_angles_deg  # noqa: E402
 from nerfpose.pose.mirror import mirror_symmetric_objects  # noqa: E402
@@ -515,7 +515,7 @@ def main(argv=None) -> int:
         for runs, option in ((args.refiner, "--refiner"), (args.nerf_refiner, "--nerf-refiner"),
                              (args.final_refiner, "--final-refiner"), (args.nerf_final_refiner, "--nerf-final-refiner")):
             if runs:
-                load_refiners(runs, "cpu", option)
+                load_refiner_groups(runs, "cpu", option)
     except PoseInputError as exc:
         print(f"benchmarks/pose.py: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
@@ -574,8 +574,8 @@ def main(argv=None) -> int:
             continue
         refiner_r = nerf_refiner if r == "nerf" else refiner
         final_r = nerf_final if r == "nerf" else final
-        ck_r = load_refiners(refiner_r, args.device)
-        ck_f = load_refiners(final_r, args.device) if final_r else None
+        ck_r = load_refiner_groups(refiner_r, args.device)
+        ck_f = load_refiner_groups(final_r, args.device, "--final-refiner") if final_r else None
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points, mirror_average=res["mirror_average"],
                             final_refiner=ck_f)
         scene_ids = None if args.scenes is None else set(args.scenes)

@@ -218,7 +218,7 @@ def _gt_init_poses(smoke_build: Path, path: Path) -> list[Estimate]:
 def test_two_refiners_refine_with_the_mean_of_their_updates(smoke_build, checkpoints, tmp_path, capsys):
     """A refiner whose head is the negation of another's outputs exactly the negated update, so
     the two together (the mean of their outputs) are a zero update: ground truth comes back
-    unchanged, where either alone moves it. A member seeing other inputs is refused by name."""
+    unchanged, where either alone moves it. A coarse checkpoint among them is refused by name."""
     torch.manual_seed(3)
     cfg = {"crop_size": CROP, "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow"}
     net = PoseNetwork("refiner", backbone="narrow", render_channels=3)
@@ -249,13 +249,7 @@ def test_two_refiners_refine_with_the_mean_of_their_updates(smoke_build, checkpo
         np.testing.assert_allclose(both[k].R, e.R, atol=1e-12)
         np.testing.assert_allclose(both[k].t, e.t, atol=1e-12)
 
-    other = save_pose_checkpoint(tmp_path / "other_crop", net, None, 0, {**cfg, "crop_size": [40, 30]})
     out = tmp_path / "bad.csv"
-    rc, err = _estimate(smoke_build, checkpoints, out, "--init-poses", str(tmp_path / "init.csv"),
-                        "--refiner", str(plus), str(other), capsys=capsys)
-    lines = err.strip().splitlines()
-    assert rc == 2 and len(lines) == 1 and "other_crop" in lines[0] and "crop_size" in lines[0], err
-    assert not out.exists()
     rc, err = _estimate(smoke_build, checkpoints, out, "--init-poses", str(tmp_path / "init.csv"),
                         "--refiner", str(plus), str(checkpoints["coarse"]), capsys=capsys)
     assert rc == 2 and "--refiner" in err and "coarse" in err and not out.exists(), err
@@ -367,3 +361,46 @@ def test_a_final_refiner_runs_the_last_iterations_at_its_own_crop(smoke_build, c
         out = tmp_path / "bad.csv"
         rc, err = _estimate(smoke_build, checkpoints, out, *init, "--refiner", identity, *extra, capsys=capsys)
         assert rc == 2 and named in err and len(err.strip().splitlines()) == 1 and not out.exists(), err
+
+
+def test_refiners_at_different_crops_average_their_updates_in_normalised_coordinates(smoke_build, tmp_path):
+    """Groups of refiners that see other crops (ensemble.load_refiner_groups) each get their own
+    crop; the update is the members' mean with the image-plane part in crop pixels over the crop's
+    focal length. A refiner whose output is a constant shift of (3, -2) crop pixels, saved at two
+    crops, moves the pose by the member-weighted mean of 3 / fx and -2 / fy of the two crops."""
+    from PIL import Image
+
+    from nerfpose.formats.bop_read import read_model_points
+    from nerfpose.pose.checkpoint import load_pose_checkpoint
+    from nerfpose.pose.crops import crop_cameras, project_boxes
+    from nerfpose.pose.detections import load_inputs
+    from nerfpose.pose.estimation import PoseEstimator
+    from nerfpose.pose.renderers import load_renderers
+
+    net = PoseNetwork("refiner", backbone="narrow", render_channels=3)
+    with torch.no_grad():  # raw head outputs; the image-plane pair is scaled by xy_output_scale
+        net.head.weight.zero_()
+        net.head.bias.copy_(torch.tensor([0, 0, 0, 0, 0, 0, 3.0 / net.xy_output_scale, -2.0 / net.xy_output_scale, 0]))
+    inputs = load_inputs(str(smoke_build), SPLIT)
+    (key, rec), = [(k, r) for k, r in sorted(inputs.images.items()) if r.gt][:1]
+    g = rec.gt[0]
+    renderers = load_renderers(str(smoke_build), "mesh", [g.obj_id])
+    points = {g.obj_id: read_model_points(str(smoke_build), g.obj_id)}
+    rgb = np.asarray(Image.open(rec.rgb_path).convert("RGB"))
+    cks = [load_pose_checkpoint(save_pose_checkpoint(tmp_path / name, net, None, 0, {
+        "crop_size": size, "crop_scale": scale, "renderer": "mesh", "backbone": "narrow"}), "cpu", head="refiner")
+        for name, size, scale in (("a", [32, 24], 1.4), ("b", [48, 36], 1.2))]
+    T0 = g.T_cam_obj
+    for weights in ((1, 1), (3, 1)):
+        est = PoseEstimator(None, list(zip(cks, weights)), renderers, iterations=1, points=points)
+        alone = PoseEstimator(None, cks[0], renderers, iterations=1, points=points)
+        T, _ = est.refine(rgb, rec.K, g.obj_id, T0)
+        box = project_boxes(rec.K, T0[None], est.points[g.obj_id])
+        f = np.array([crop_cameras(rec.K, box, *ck.crop_size, ck.crop_scale)[0][[0, 1], [0, 1]] for ck in cks])
+        shift = np.average(np.array([3.0, -2.0])[None] / f, axis=0, weights=weights)
+        assert abs(f[0, 0] - f[1, 0]) > 1.0  # the two crops' focal lengths differ
+        np.testing.assert_allclose(T[:3, :3], T0[:3, :3], atol=1e-9)
+        np.testing.assert_allclose(T[:2, 3], T0[:2, 3] + shift * T0[2, 3], rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(T[2, 3], T0[2, 3], rtol=1e-9)
+        T1, _ = alone.refine(rgb, rec.K, g.obj_id, T0)  # one crop alone: its own shift
+        np.testing.assert_allclose(T1[:2, 3], T0[:2, 3] + np.array([3.0, -2.0]) / f[0] * T0[2, 3], rtol=1e-6, atol=1e-9)

@@ -5,8 +5,13 @@ pixels, the log of the depth ratio), so their mean is one update of the same kin
 updates are close average to the update between them. On a CPU with two cores, two refiners
 trained side by side on one thread each cost the wall-clock time of one, and their mean uses both.
 
-The members must see the same inputs: crop size and growth, render channels, rendered views and
-their angle. Anything else (backbone, training data, seed, renderer trained on) may differ.
+Members that see the same inputs (crop size and growth, render channels, rendered views and their
+angle: ``inputs_of``) run as one ``RefinerEnsemble`` on one crop and render; anything else
+(backbone, training data, seed, renderer trained on) may differ within it. Members that see other
+inputs form further groups (``load_refiner_groups``), each with its own crop and render; their
+image-plane outputs are then compared in normalised image coordinates (crop pixels over the crop's
+focal length, which is what ``update.py`` applies), so a 96 x 72 refiner and a 64 x 48 one average
+to one update (``estimation.PoseEstimator``).
 """
 
 from __future__ import annotations
@@ -81,6 +86,22 @@ def combine_refiners(checkpoints: list[PoseCheckpoint], option: str = "--refiner
     net = RefinerEnsemble([ck.network for ck in checkpoints]).eval()
     return dataclasses.replace(checkpoints[0], network=net, optimizer_state=None,
                                extra={**checkpoints[0].extra, "members": members})
+
+
+def load_refiner_groups(paths, device: str | torch.device = "auto",
+                        option: str = "--refiner") -> list[tuple[PoseCheckpoint, int]]:
+    """``paths`` loaded and grouped by ``inputs_of`` in the order first seen: [(the group's members
+    combined by ``combine_refiners``, its member count)]. One group when every member sees the same
+    inputs; a coarse checkpoint among them is named as given to ``option``."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    if not paths:
+        raise PoseInputError(f"{option}: expected at least one refiner checkpoint")
+    groups: dict[str, list[PoseCheckpoint]] = {}
+    for p in paths:
+        ck = load_pose_checkpoint(p, device)
+        groups.setdefault(repr(sorted(inputs_of(ck).items())), []).append(ck)
+    return [(combine_refiners(members, option), len(members)) for members in groups.values()]
 
 
 def load_refiners(paths, device: str | torch.device = "auto", option: str = "--refiner") -> PoseCheckpoint:

@@ -13,6 +13,9 @@
    between iterations (inference runs under ``torch.no_grad`` anyway). With a ``final_refiner``
    the last ``final_iterations`` of them run that network instead (its own crop size and scale):
    a refiner trained on the small residuals the first iterations leave, at a larger crop.
+   Either may be several groups of refiners that see different inputs (``ensemble.
+   load_refiner_groups``): each group gets its own crop and render, and the update is the mean of
+   every member's, the image-plane parts in normalised image coordinates (crop pixels / focal).
 
 With ``pose_hypotheses`` = K > 1 (MegaPose's ``n_pose_hypotheses``, its "multi-hypothesis"
 models) the K best coarse hypotheses are refined each, and the coarse network scores the K
@@ -46,6 +49,25 @@ from .errors import PoseInputError
 from .render_input import render_input, render_input_hwc, to_chw
 from .update import apply_refiner_update
 from .views import DEFAULT_VIEW_ANGLE_DEG, model_centres, stack_views, view_poses
+
+
+def _groups(refiner) -> list[tuple[PoseCheckpoint, int]]:
+    """A checkpoint as one group of one member; groups (``ensemble.load_refiner_groups``) as given."""
+    if isinstance(refiner, PoseCheckpoint):
+        return [(refiner, 1)]
+    groups = [(ck, int(m)) for ck, m in refiner]
+    if not groups or any(m < 1 for _, m in groups):
+        raise ValueError("refiner: expected a checkpoint or (checkpoint, member count >= 1) groups")
+    return groups
+
+
+def _normalised(out: torch.Tensor, K_crop: np.ndarray) -> torch.Tensor:
+    """A refiner update (1, 9) with its image-plane part in normalised image coordinates: crop
+    pixels over the crop's focal lengths, as ``update.py`` applies them."""
+    out = out.clone()
+    out[:, 6] = out[:, 6] / float(K_crop[0, 0, 0])
+    out[:, 7] = out[:, 7] / float(K_crop[0, 1, 1])
+    return out
 
 
 @dataclass
@@ -83,17 +105,25 @@ class PoseEstimator:
     ``mirror_symmetric_objects``); every refiner iteration then costs two network passes.
     """
 
-    def __init__(self, coarse: PoseCheckpoint | None, refiner: PoseCheckpoint, renderers: dict,
+    def __init__(self, coarse: PoseCheckpoint | None, refiner: PoseCheckpoint | list, renderers: dict,
                  iterations: int = 3, points: dict[int, np.ndarray] | None = None,
                  batch_size: int = 104, max_points: int = 2000, seed: int = 0, pose_hypotheses: int = 1,
                  symmetries: dict[int, np.ndarray] | None = None, mirror_average=(),
-                 final_refiner: PoseCheckpoint | None = None, final_iterations: int = 1):
-        check_checkpoints(coarse, refiner, final_refiner)
+                 final_refiner: PoseCheckpoint | list | None = None, final_iterations: int = 1):
+        # a checkpoint, or [(checkpoint, member count)] groups that see different inputs
+        self.refiner_groups = _groups(refiner)
+        self.final_groups = _groups(final_refiner) if final_refiner is not None else None
+        refiner = self.refiner_groups[0][0]
+        check_checkpoints(coarse, refiner)
+        for ck, _ in self.refiner_groups[1:]:
+            check_checkpoints(None, ck)
+        for ck, _ in self.final_groups or ():
+            check_checkpoints(None, None, ck)
         if int(iterations) < 0:
             raise ValueError(f"iterations: expected >= 0, got {iterations}")
         if int(final_iterations) < 1:
             raise PoseInputError(f"--final-iterations {final_iterations}: expected >= 1")
-        self.final_refiner, self.final_iterations = final_refiner, int(final_iterations)
+        self.final_iterations = int(final_iterations)
         n_rot = hypotheses.N_COARSE_ROTATIONS
         if not 1 <= int(pose_hypotheses) <= n_rot:
             raise ValueError(f"pose_hypotheses: expected 1 to {n_rot} (the coarse hypotheses), got {pose_hypotheses}")
@@ -102,8 +132,8 @@ class PoseEstimator:
         self.pose_hypotheses = int(pose_hypotheses)
         self.symmetries = {int(o): np.asarray(S, dtype=np.float64) for o, S in (symmetries or {}).items()}
         self.mirror_average = {int(o) for o in mirror_average}
-        for ck in (refiner, final_refiner):
-            if ck is not None and self.mirror_average and int(getattr(ck.network, "render_views", 1)) != 1:
+        for ck, _ in self.refiner_groups + (self.final_groups or []):
+            if self.mirror_average and int(getattr(ck.network, "render_views", 1)) != 1:
                 raise PoseInputError(f"mirror average: the refiner {ck.path} sees {ck.network.render_views} rendered "
                                      "views; the mirror applies to a refiner of one view")
         self.device = next(refiner.network.parameters()).device
@@ -185,12 +215,38 @@ class PoseEstimator:
         tm.n_hypotheses += len(T)
         return T, logits
 
-    def refiner_at(self, i: int, n: int) -> PoseCheckpoint:
-        """The network of iteration ``i`` (0-based) of ``n``: the final refiner for the last
-        ``final_iterations``, if there is one, else the refiner."""
-        if self.final_refiner is not None and i >= n - self.final_iterations:
-            return self.final_refiner
-        return self.refiner
+    def refiners_at(self, i: int, n: int) -> list[tuple[PoseCheckpoint, int]]:
+        """The refiner groups of iteration ``i`` (0-based) of ``n``: the final refiner's for the
+        last ``final_iterations``, if there is one, else the refiner's."""
+        if self.final_groups is not None and i >= n - self.final_iterations:
+            return self.final_groups
+        return self.refiner_groups
+
+    def _refiner_crop(self, ck: PoseCheckpoint, image: torch.Tensor, K: np.ndarray, obj_id: int,
+                      T: np.ndarray) -> np.ndarray:
+        """``ck``'s crop camera (1, 3, 3) at the estimate T (1, 4, 4); ValueError when none can be
+        made (the pose left the camera's front)."""
+        w, h = ck.crop_size
+        box = crops.project_boxes(K, T, self.points[int(obj_id)])
+        if ck.train_config.get("crop_in_image", False):  # as the refiner was trained (TrainConfig)
+            box = crops.clip_boxes(box, image.shape[-1], image.shape[-2])
+        return crops.crop_cameras(K, box, w, h, ck.crop_scale)
+
+    def _refiner_output(self, ck: PoseCheckpoint, image: torch.Tensor, K: np.ndarray, K_crop: np.ndarray,
+                        obj_id: int, T: np.ndarray, tm: Timings) -> torch.Tensor:
+        """``ck``'s update (1, 9) at the estimate T (1, 4, 4) seen through the crop camera K_crop."""
+        w, h = ck.crop_size
+        observed = crops.crop_images(image, K[None], K_crop, w, h)
+        rendered = self._refiner_input(ck, obj_id, K_crop, T, tm)
+        if ck.train_config.get("border_mask", False):  # as the refiner was trained (TrainConfig)
+            rendered = rendered * crops.image_coverage(K[None], K_crop, w, h, (image.shape[-1], image.shape[-2]))
+        if int(obj_id) in self.mirror_average:  # both passes in one batch, then their mean
+            obs_m, ren_m = mirror.mirror_inputs(observed, rendered, ck.render_channels)
+            out = self._network(ck, torch.cat([observed, obs_m]), torch.cat([rendered, ren_m]), tm)
+            out = 0.5 * (out[:1] + mirror.unmirror_output(out[1:]))
+        else:
+            out = self._network(ck, observed, rendered, tm)
+        return out.double().cpu()
 
     def _refiner_input(self, ck: PoseCheckpoint, obj_id: int, K_crop: np.ndarray, T: np.ndarray,
                        tm: Timings) -> torch.Tensor:
@@ -211,29 +267,22 @@ class PoseEstimator:
         T = np.asarray(T_init, dtype=np.float64).reshape(1, 4, 4).copy()
         n = self.iterations if iterations is None else int(iterations)
         for i in range(n):
-            ck = self.refiner_at(i, n)
-            w, h = ck.crop_size
+            groups = self.refiners_at(i, n)
             try:
-                box = crops.project_boxes(K, T, self.points[int(obj_id)])
-                if ck.train_config.get("crop_in_image", False):  # as the refiner was trained (TrainConfig)
-                    box = crops.clip_boxes(box, image.shape[-1], image.shape[-2])
-                K_crop = crops.crop_cameras(K, box, w, h, ck.crop_scale)
+                K_crops = [self._refiner_crop(ck, image, K, obj_id, T) for ck, _ in groups]
             except ValueError:
                 # the pose left the camera's front (an untrained or diverging refiner): no
                 # crop can be made, so keep the last valid pose rather than fail the image
                 tm.per_iteration.append({"stopped": "pose behind the camera"})
                 break
-            observed = crops.crop_images(image, K[None], K_crop, w, h)
-            rendered = self._refiner_input(ck, obj_id, K_crop, T, tm)
-            if ck.train_config.get("border_mask", False):  # as the refiner was trained (TrainConfig)
-                rendered = rendered * crops.image_coverage(K[None], K_crop, w, h, (image.shape[-1], image.shape[-2]))
-            if int(obj_id) in self.mirror_average:  # both passes in one batch, then their mean
-                obs_m, ren_m = mirror.mirror_inputs(observed, rendered, ck.render_channels)
-                out = self._network(ck, torch.cat([observed, obs_m]), torch.cat([rendered, ren_m]), tm)
-                out = 0.5 * (out[:1] + mirror.unmirror_output(out[1:]))
-            else:
-                out = self._network(ck, observed, rendered, tm)
-            T_new = apply_refiner_update(torch.from_numpy(T), torch.from_numpy(K_crop), out.double().cpu())
+            outs = [self._refiner_output(ck, image, K, Kc, obj_id, T, tm) for (ck, _), Kc in zip(groups, K_crops)]
+            if len(outs) == 1:
+                out, K_crop = outs[0], K_crops[0]
+            else:  # each group's update in normalised image coordinates, then the members' mean
+                members = [m for _, m in groups]
+                out = sum(m * _normalised(o, Kc) for o, Kc, m in zip(outs, K_crops, members)) / sum(members)
+                K_crop = np.eye(3)[None]  # a unit focal length applies a normalised update
+            T_new = apply_refiner_update(torch.from_numpy(T), torch.from_numpy(K_crop), out)
             T = T_new.numpy().copy()  # detached: the next iteration starts from plain numbers
             if trace is not None:
                 trace.append(T[0].copy())
@@ -279,6 +328,11 @@ class PoseEstimator:
 # -- a whole split -----------------------------------------------------------------------------
 
 
+def _members(groups) -> list[dict]:
+    """Every member of refiner groups as {path, step}, in order."""
+    return [m for ck, _ in groups for m in (ck.extra.get("members") or [{"path": str(ck.path), "step": ck.step}])]
+
+
 def _read_rgb(path) -> np.ndarray:
     from PIL import Image
 
@@ -307,8 +361,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     Every input is checked first (dataset index and split, detections or initial poses,
     checkpoints, renderers): a problem is a one-line :class:`PoseInputError` and nothing is
     written. ``refiner`` is one checkpoint or several, whose updates are averaged
-    (``ensemble.load_refiners``). The CSV is written to a temporary name and renamed at the
-    end. ``time`` is, per image as BOP defines it, the seconds spent estimating all of that
+    (``ensemble.load_refiner_groups``: members that see other crops get their own). The CSV is
+    written to a temporary name and renamed at the end. ``time`` is, per image as BOP defines it, the seconds spent estimating all of that
     image's objects (image decoding excluded). With ``mirror_average`` the refiner's updates of
     every object whose model has a mirror plane are averaged with the mirrored inputs' (``mirror.py``);
     the summary lists those objects (``mirror_average``) and the others (``mirror_skipped``).
@@ -321,7 +375,7 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     from ..formats.bop_read import BOPFormatError, read_model_points
     from .checkpoint import load_pose_checkpoint, resolve_device
     from .detections import load_inputs
-    from .ensemble import load_refiners
+    from .ensemble import load_refiner_groups
     from .renderers import load_renderers
 
     # ---- validation: nothing below this block may fail on user input
@@ -335,10 +389,11 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
         raise PoseInputError(f"--pose-hypotheses {pose_hypotheses}: the coarse stage's option, and --init-poses "
                              "skips that stage (expected 1 with --init-poses)")
     dev = resolve_device(device)
-    ck_refiner = load_refiners(refiner, dev)  # several: the mean of their updates (ensemble.py)
+    groups = load_refiner_groups(refiner, dev)  # several: the mean of their updates (ensemble.py)
+    ck_refiner = groups[0][0]
     ck_coarse = load_pose_checkpoint(coarse, dev) if (coarse is not None and init_poses is None) else None
-    ck_final = load_refiners(final_refiner, dev, "--final-refiner") if final_refiner else None
-    check_checkpoints(ck_coarse, ck_refiner, ck_final)
+    final_groups = load_refiner_groups(final_refiner, dev, "--final-refiner") if final_refiner else None
+    check_checkpoints(ck_coarse, ck_refiner)
     if int(final_iterations) < 1:
         raise PoseInputError(f"--final-iterations {final_iterations}: expected >= 1")
     obj_ids = sorted({t.obj_id for t in inputs.targets})
@@ -370,10 +425,10 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     out_csv = Path(out_csv)
     if out_csv.exists() and out_csv.is_dir():
         raise PoseInputError(f"--out {out_csv}: is a folder, expected a results CSV path")
-    estimator = PoseEstimator(ck_coarse, ck_refiner, renderers, iterations=iterations, points=points,
+    estimator = PoseEstimator(ck_coarse, groups, renderers, iterations=iterations, points=points,
                               pose_hypotheses=pose_hypotheses, symmetries=symmetries,
                               mirror_average=[o for o, ok in mirrored.items() if ok],
-                              final_refiner=ck_final, final_iterations=final_iterations)
+                              final_refiner=final_groups, final_iterations=final_iterations)
 
     # ---- work, object by object (one progress bar each), timed per image
     from tqdm import tqdm
@@ -429,9 +484,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
             "mean_per_object": mean,
             "per_estimate": [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, **tm}
                              for t, _, _, tm in results], "device": str(dev), "renderer": renderer_kind,
-            "refiner_step": ck_refiner.step, "refiners": ck_refiner.extra.get("members") or [{"path": str(ck_refiner.path), "step": ck_refiner.step}],
-            "final_refiners": (ck_final.extra.get("members") or [{"path": str(ck_final.path), "step": ck_final.step}])
-            if ck_final else [], "final_iterations": int(final_iterations) if ck_final else 0,
+            "refiner_step": ck_refiner.step, "refiners": _members(groups),
+            "final_refiners": _members(final_groups or []), "final_iterations": int(final_iterations) if final_groups else 0,
             "coarse_step": ck_coarse.step if ck_coarse else None,
             "pose_hypotheses": int(pose_hypotheses),
             "mirror_average": sorted(o for o, ok in mirrored.items() if ok),
