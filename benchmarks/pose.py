@@ -331,12 +331,12 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
 
 def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str, out_dir: Path,
              families: dict[int, str], nerf_root: str | None, device: str, pose_hypotheses: int = 1,
-             mirror_average: bool = False, final_refiner: list[str] | None = None) -> dict:
+             mirror_average: bool = False, final_refiner: list[str] | None = None, final_iterations: int = 1) -> dict:
     csv = out_dir / f"results_{renderer}.csv"
     t0 = time.perf_counter()
     s = estimate_dataset(dataset, split, renderer, coarse, refiner, str(csv), nerf_root=nerf_root,
                          device=device, progress=False, pose_hypotheses=pose_hypotheses, mirror_average=mirror_average,
-                         final_refiner=final_refiner)
+                         final_refiner=final_refiner, final_iterations=final_iterations)
     wall = time.perf_counter() - t0
     ev = run_eval(str(csv), dataset, out_dir=str(out_dir / f"eval_{renderer}"), split=split, echo=False)
     per_fam: dict[str, dict] = {}
@@ -366,7 +366,8 @@ def markdown(res: dict) -> str:
     L += [f"Checkpoints: coarse `{res['coarse']}`, refiner `{res['refiner']}`"
           + (f" (nerf rows: `{res['nerf_refiner']}`)" if res.get("nerf_refiner") not in (None, res["refiner"]) else ""), ""]
     if res.get("final_refiner") or res.get("nerf_final_refiner"):
-        L += [f"The last iteration runs the final refiner `{res.get('final_refiner')}`"
+        k = res.get("final_iterations", 1)
+        L += [(f"The last {k} iterations run" if k > 1 else "The last iteration runs") + f" the final refiner `{res.get('final_refiner')}`"
               + (f" (nerf rows: `{res['nerf_final_refiner']}`)"
                  if res.get("nerf_final_refiner") != res.get("final_refiner") else "") + ".", ""]
     if res["split"] != "test":
@@ -473,6 +474,8 @@ def main(argv=None) -> int:
                     help="refiner(s) for the last iteration instead of --refiner (`pose estimate --final-refiner`)")
     ap.add_argument("--nerf-final-refiner", default=None, nargs="+", metavar="RUN",
                     help="the same for the nerf renderer's rows (default --final-refiner)")
+    ap.add_argument("--final-iterations", type=int, default=1, metavar="K",
+                    help="with --final-refiner: how many of the last iterations it runs (default 1)")
     ap.add_argument("--train-minutes", type=float, default=4.0, help="per network, when --coarse/--refiner are not given")
     ap.add_argument("--renderers", default="mesh,nerf")
     ap.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default DATASET/nerf)")
@@ -504,6 +507,10 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     if args.iterations < 1:
         print(f"benchmarks/pose.py: --iterations {args.iterations}: expected at least 1", file=sys.stderr)
+        return 2
+    if args.final_iterations < 1 or (args.final_iterations != 1 and not (args.final_refiner or args.nerf_final_refiner)):
+        print(f"benchmarks/pose.py: --final-iterations {args.final_iterations}: expected >= 1, with --final-refiner",
+              file=sys.stderr)
         return 2
     if not (Path(args.dataset) / "dataset.json").is_file():
         print(f"benchmarks/pose.py: {args.dataset}/dataset.json not found (build the dataset first: make dataset)", file=sys.stderr)
@@ -550,6 +557,7 @@ def main(argv=None) -> int:
     res = {"dataset": args.dataset, "split": split, "scenes": args.scenes, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": " + ".join(refiner), "nerf_refiner": " + ".join(nerf_refiner),
            "final_refiner": " + ".join(final) if final else None,
+           "final_iterations": args.final_iterations if (final or nerf_final) else 0,
            "nerf_final_refiner": " + ".join(nerf_final) if nerf_final else None,
            "families": {str(k): v for k, v in families.items()}, "parts": sorted(parts), "pose_hypotheses": args.pose_hypotheses,
            "iterations": args.iterations, "mirror_average": [],
@@ -577,7 +585,7 @@ def main(argv=None) -> int:
         ck_r = load_refiner_groups(refiner_r, args.device)
         ck_f = load_refiner_groups(final_r, args.device, "--final-refiner") if final_r else None
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points, mirror_average=res["mirror_average"],
-                            final_refiner=ck_f)
+                            final_refiner=ck_f, final_iterations=args.final_iterations)
         scene_ids = None if args.scenes is None else set(args.scenes)
         draws_r: list | None = [] if args.per_draw else None
         rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, args.iterations,
@@ -589,7 +597,7 @@ def main(argv=None) -> int:
             rr["refiner_alone"]["visibility"] = visibility_split(draws_r, families)
         if "b" in parts:
             rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device,
-                                      args.pose_hypotheses, args.mirror_average, final_r)
+                                      args.pose_hypotheses, args.mirror_average, final_r, args.final_iterations)
         rr["wall_s"] = time.perf_counter() - t0
         res["renderers"][r] = rr
         print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)
