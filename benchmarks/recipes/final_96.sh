@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# The 96 x 72 final refiners of the pose README's session-51 rows (EXPERIMENTS.md, "A final refiner
+# at 96 x 72 trained on small residuals"), after u4_3500.sh and ns_1600.sh (NS4_1600's four seeds):
+#
+#     bash benchmarks/recipes/final_96.sh [RUNS]      # RUNS defaults to build/runs
+#
+# PL96: W05d at 21 600 fine-tuned on build/big at a 96 x 72 crop, one render-and-compare pass per
+# sample from ground truth perturbed by 5 deg / 4 mm / 2 % depth (the size of what two iterations
+# leave), 3000 steps (about 0.3-0.5 s each on one core). PN96: PL96 fine-tuned on NeRF renders of
+# build/default, 1600 steps (about 1.1 s each). At estimation the last of the 3 iterations is the
+# mean of the 64 x 48 refiner's update and PL96's (or PN96's), each from its own crop:
+#
+#     nerfpose pose estimate ... --refiner U4_3500 --final-refiner U4_3500 PL96_s3000 --mirror-average
+#
+# Resumable as the other recipes (lib.sh's leg).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+RUNS=${1:-build/runs}
+BIN=.venv/bin
+# shellcheck source=lib.sh
+. benchmarks/recipes/lib.sh
+
+main() {
+    for need in "$RUNS/W05d_s21600/checkpoint.pt" "$RUNS/U4_3500/checkpoint.pt" "$RUNS/NS4_1600/checkpoint.pt" \
+                build/big/dataset.json build/default/nerf/index.json; do
+        if [ ! -f "$need" ]; then
+            echo "final_96.sh: $need is missing: run benchmarks/recipes/u4_3500.sh and ns_1600.sh first" >&2
+            exit 2
+        fi
+    done
+    SMALL="--train-iterations 1 --rot-noise 5 --xy-noise 0.004 --depth-noise 0.02"
+    leg mesh PL96 3000 build/big "--init $RUNS/W05d_s21600 --crop 96 72 --warmup-steps 50 --weight-decay 0.5
+        --batch-size 16 --source scenes --lr 1e-4 --lr-decay-steps 2000 --lr-decay 0.1 --seed 22 $SMALL"
+    leg nerf PN96 1600 build/default "--init $RUNS/PL96_s3000 --lr 1e-4 --warmup-steps 50 --source scenes
+        --batch-size 16 --lr-decay-steps 2000 --lr-decay 0.3 --seed 7 $SMALL"
+    # Recorded (session 51), benchmark's draws, mirror average: mesh 4.60 deg / 0.571 cm, 6.80 deg /
+    # 0.224 cm; NeRF (NS4_1600 with PN96) 4.51 / 0.566, 7.45 / 0.221.
+    bench_a "$RUNS/U4_3500" "$RUNS/U4_3500_final96_pose.json" mesh --mirror-average \
+        --final-refiner "$RUNS/U4_3500" "$RUNS/PL96_s3000"
+    bench_a "$RUNS/NS4_1600" "$RUNS/NS4_1600_final96_pose.json" nerf --mirror-average \
+        --final-refiner "$RUNS/NS4_1600" "$RUNS/PN96_s1600"
+}
+main "$@"; exit
