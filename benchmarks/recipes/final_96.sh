@@ -22,13 +22,8 @@ BIN=.venv/bin
 . benchmarks/recipes/lib.sh
 
 main() {
-    for need in "$RUNS/W05d_s21600/checkpoint.pt" "$RUNS/U4_3500/checkpoint.pt" "$RUNS/NS4_1600/checkpoint.pt" \
-                build/big/dataset.json build/default/nerf/index.json; do
-        if [ ! -f "$need" ]; then
-            echo "final_96.sh: $need is missing: run benchmarks/recipes/u4_3500.sh and ns_1600.sh first" >&2
-            exit 2
-        fi
-    done
+    require "run benchmarks/recipes/u4_3500.sh and ns_1600.sh first" "$RUNS/W05d_s21600/checkpoint.pt" \
+        "$RUNS/U4_3500/checkpoint.pt" "$RUNS/NS4_1600/checkpoint.pt" build/big/dataset.json build/default/nerf/index.json
     SMALL="--train-iterations 1 --rot-noise 5 --xy-noise 0.004 --depth-noise 0.02"
     leg mesh PL96 3000 build/big "--init $RUNS/W05d_s21600 --crop 96 72 --warmup-steps 50 --weight-decay 0.5
         --batch-size 16 --source scenes --lr 1e-4 --lr-decay-steps 2000 --lr-decay 0.1 --seed 22 $SMALL"

@@ -37,3 +37,15 @@ bench_a() {
     OMP_NUM_THREADS=1 "$BIN/python" benchmarks/pose.py --dataset build/default --refiner "$run" "${nerf[@]}" \
         --renderers "$renderer" --parts a --draws 4 --threads 1 --per-draw "$@" --out "$out"
 }
+
+# require HINT FILE...: stop at once (exit 2), before any training, with a line naming the first
+# FILE that is missing and what makes it (HINT).
+require() {
+    local hint=$1 need; shift
+    for need in "$@"; do
+        if [ ! -f "$need" ]; then
+            echo "$(basename "$0"): $need is missing: $hint" >&2
+            exit 2
+        fi
+    done
+}

@@ -18,12 +18,7 @@ BIN=.venv/bin
 . benchmarks/recipes/lib.sh
 
 main() {
-    for need in "$RUNS/U4_3500/checkpoint.pt" build/default/nerf/index.json; do
-        if [ ! -f "$need" ]; then
-            echo "ns_1600.sh: $need is missing: run benchmarks/recipes/u4_3500.sh first" >&2
-            exit 2
-        fi
-    done
+    require "run benchmarks/recipes/u4_3500.sh first" "$RUNS/U4_3500/checkpoint.pt" build/default/nerf/index.json
     NU="--init $RUNS/U4_3500 --lr 1e-4 --warmup-steps 50 --source scenes --batch-size 16
         --lr-decay-steps 2000 --lr-decay 0.3"
     leg nerf NU4 1600 build/default "$NU --seed 7" & a=$!
