@@ -6,11 +6,11 @@
 #
 # PL96: W05d at 21 600 fine-tuned on build/big at a 96 x 72 crop, one render-and-compare pass per
 # sample from ground truth perturbed by 5 deg / 4 mm / 2 % depth (the size of what two iterations
-# leave), 3000 steps (about 0.3-0.5 s each on one core). PN96: PL96 fine-tuned on NeRF renders of
-# build/default, 1600 steps (about 1.1 s each). At estimation the last of the 3 iterations is the
+# leave), 4500 steps (about 0.3-0.5 s each on one core). PN96: PL96 at 3000 fine-tuned on NeRF
+# renders of build/default, 2400 steps (about 1.1 s each). At estimation the last of the 3 iterations is the
 # mean of the 64 x 48 refiner's update and PL96's (or PN96's), each from its own crop:
 #
-#     nerfpose pose estimate ... --refiner U4_3500 --final-refiner U4_3500 PL96_s3000 --mirror-average
+#     nerfpose pose estimate ... --refiner U4_3500 --final-refiner U4_3500 PL96_s4500 --mirror-average
 #
 # Resumable as the other recipes (lib.sh's leg).
 set -euo pipefail
@@ -25,15 +25,19 @@ main() {
     require "run benchmarks/recipes/u4_3500.sh and ns_1600.sh first" "$RUNS/W05d_s21600/checkpoint.pt" \
         "$RUNS/U4_3500/checkpoint.pt" "$RUNS/NS4_1600/checkpoint.pt" build/big/dataset.json build/default/nerf/index.json
     SMALL="--train-iterations 1 --rot-noise 5 --xy-noise 0.004 --depth-noise 0.02"
-    leg mesh PL96 3000 build/big "--init $RUNS/W05d_s21600 --crop 96 72 --warmup-steps 50 --weight-decay 0.5
-        --batch-size 16 --source scenes --lr 1e-4 --lr-decay-steps 2000 --lr-decay 0.1 --seed 22 $SMALL"
-    leg nerf PN96 1600 build/default "--init $RUNS/PL96_s3000 --lr 1e-4 --warmup-steps 50 --source scenes
-        --batch-size 16 --lr-decay-steps 2000 --lr-decay 0.3 --seed 7 $SMALL"
-    # Recorded (session 51), benchmark's draws, mirror average: mesh 4.60 deg / 0.571 cm, 6.80 deg /
-    # 0.224 cm; NeRF (NS4_1600 with PN96) 4.51 / 0.566, 7.45 / 0.221.
+    PL="--init $RUNS/W05d_s21600 --crop 96 72 --warmup-steps 50 --weight-decay 0.5 --batch-size 16
+        --source scenes --lr 1e-4 --lr-decay-steps 2000 --lr-decay 0.1 --seed 22 $SMALL"
+    leg mesh PL96 3000 build/big "$PL"
+    PN="--init $RUNS/PL96_s3000 --lr 1e-4 --warmup-steps 50 --source scenes --batch-size 16
+        --lr-decay-steps 2000 --lr-decay 0.3 --seed 7 $SMALL"
+    leg mesh PL96 4500 build/big "$PL" & a=$!
+    leg nerf PN96 2400 build/default "$PN" & b=$!
+    wait "$a"; wait "$b"
+    # Recorded (session 51), benchmark's draws, mirror average: mesh 4.54 deg / 0.554 cm, 6.83 deg /
+    # 0.214 cm; NeRF (NS4_1600 with PN96) 4.77 / 0.515, 7.37 / 0.224.
     bench_a "$RUNS/U4_3500" "$RUNS/U4_3500_final96_pose.json" mesh --mirror-average \
-        --final-refiner "$RUNS/U4_3500" "$RUNS/PL96_s3000"
+        --final-refiner "$RUNS/U4_3500" "$RUNS/PL96_s4500"
     bench_a "$RUNS/NS4_1600" "$RUNS/NS4_1600_final96_pose.json" nerf --mirror-average \
-        --final-refiner "$RUNS/NS4_1600" "$RUNS/PN96_s1600"
+        --final-refiner "$RUNS/NS4_1600" "$RUNS/PN96_s2400"
 }
 main "$@"; exit
