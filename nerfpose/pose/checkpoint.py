@@ -134,27 +134,29 @@ def load_pose_checkpoint(path: str | Path, device: str | torch.device = "auto", 
         path=ckpt, optimizer_state=payload.get("optimizer"), extra=extra)
 
 
-def check_checkpoints(coarse: PoseCheckpoint | None, refiner: PoseCheckpoint,
-                      final_refiner: PoseCheckpoint | None = None) -> None:
+def check_checkpoints(coarse: PoseCheckpoint | None, refiner: PoseCheckpoint) -> None:
     """Heads, crop sizes and render channels must be usable together (PoseInputError otherwise)."""
-    for ck, head, opt in ((coarse, "coarse", "--coarse"), (refiner, "refiner", "--refiner"),
-                          (final_refiner, "refiner", "--final-refiner")):
-        if ck is None:
-            continue
-        if ck.head != head:
-            raise PoseInputError(f"{ck.path}: a {ck.head} checkpoint given as {opt}, expected a {head} checkpoint")
-        w, h = ck.crop_size
-        if w <= 0 or h <= 0:
-            raise PoseInputError(f"{ck.path}: crop_size {ck.crop_size}, expected positive (width, height)")
-        net_c = int(getattr(ck.network, "render_channels", ck.render_channels))
-        tc = ck.train_config.get("render_channels", net_c)
-        if net_c != ck.render_channels or int(tc) != net_c:
-            raise PoseInputError(f"{ck.path}: render_channels inconsistent (network {net_c}, "
-                                 f"checkpoint {ck.render_channels}, training config {tc})")
-        try:
-            layout = layout_of(net_c)
-        except ValueError as exc:
-            raise PoseInputError(f"{ck.path}: {exc}") from None
-        if ck.train_config.get("render_input", layout) != layout:
-            raise PoseInputError(f"{ck.path}: training config says render_input {ck.train_config['render_input']!r}, "
-                                 f"its network sees {layout} ({net_c} channels)")
+    for ck, head, opt in ((coarse, "coarse", "--coarse"), (refiner, "refiner", "--refiner")):
+        if ck is not None:
+            check_checkpoint(ck, head, opt)
+
+
+def check_checkpoint(ck: PoseCheckpoint, head: str, opt: str) -> None:
+    """``ck`` usable as a ``head`` network given as option ``opt`` (PoseInputError naming both otherwise)."""
+    if ck.head != head:
+        raise PoseInputError(f"{ck.path}: a {ck.head} checkpoint given as {opt}, expected a {head} checkpoint")
+    w, h = ck.crop_size
+    if w <= 0 or h <= 0:
+        raise PoseInputError(f"{ck.path}: crop_size {ck.crop_size}, expected positive (width, height)")
+    net_c = int(getattr(ck.network, "render_channels", ck.render_channels))
+    tc = ck.train_config.get("render_channels", net_c)
+    if net_c != ck.render_channels or int(tc) != net_c:
+        raise PoseInputError(f"{ck.path}: render_channels inconsistent (network {net_c}, "
+                             f"checkpoint {ck.render_channels}, training config {tc})")
+    try:
+        layout = layout_of(net_c)
+    except ValueError as exc:
+        raise PoseInputError(f"{ck.path}: {exc}") from None
+    if ck.train_config.get("render_input", layout) != layout:
+        raise PoseInputError(f"{ck.path}: training config says render_input {ck.train_config['render_input']!r}, "
+                             f"its network sees {layout} ({net_c} channels)")

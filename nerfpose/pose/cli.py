@@ -400,8 +400,8 @@ def add_estimate_parser(subparsers) -> None:
     p.add_argument("--renderer", required=True, choices=("mesh", "nerf"), help="what renders the hypotheses")
     p.add_argument("--coarse", default=None, metavar="CKPT", help="coarse run folder or checkpoint.pt")
     p.add_argument("--refiner", required=True, nargs="+", metavar="CKPT",
-                   help="refiner run folder or checkpoint.pt; several (same crop and render input) refine with "
-                        "the mean of their updates")
+                   help="refiner run folder or checkpoint.pt; several refine with the mean of their updates (those "
+                        "seeing another crop or render input each from their own)")
     p.add_argument("--iterations", type=int, default=3, help="refiner iterations (default 3)")
     p.add_argument("--final-refiner", default=None, nargs="+", metavar="CKPT",
                    help="refiner(s) for the last --final-iterations iterations instead of --refiner (e.g. one trained "

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .checkpoint import PoseCheckpoint, check_checkpoints, load_pose_checkpoint
+from .checkpoint import PoseCheckpoint, check_checkpoint, load_pose_checkpoint
 from .errors import PoseInputError
 from .views import DEFAULT_VIEW_ANGLE_DEG
 
@@ -65,15 +65,12 @@ def combine_refiners(checkpoints: list[PoseCheckpoint], option: str = "--refiner
     The result keeps the first member's facts (path, step, training config) and lists every
     member's path and step in ``extra["members"]``. Members that fail ``check_checkpoints`` as a
     refiner, or that see other inputs than the first, are a PoseInputError naming the file and
-    the field, and errors name the members as given to ``option`` (``--refiner`` or ``--final-refiner``).
+    the field, and the option they were given as (``option``: ``--refiner``, ``--final-refiner``, ...).
     """
     if not checkpoints:
         raise PoseInputError(f"{option}: expected at least one refiner checkpoint")
     for ck in checkpoints:  # each on its own: head, crop size, render channels
-        if option.endswith("final-refiner"):  # --final-refiner, --nerf-final-refiner
-            check_checkpoints(None, None, ck)
-        else:
-            check_checkpoints(None, ck)
+        check_checkpoint(ck, "refiner", option)
     if len(checkpoints) == 1:
         return checkpoints[0]
     first = inputs_of(checkpoints[0])

@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from . import crops, hypotheses, mirror
-from .checkpoint import PoseCheckpoint, check_checkpoints
+from .checkpoint import PoseCheckpoint, check_checkpoint, check_checkpoints
 from .errors import PoseInputError
 from .render_input import render_input, render_input_hwc, to_chw
 from .update import apply_refiner_update
@@ -115,10 +115,9 @@ class PoseEstimator:
         self.final_groups = _groups(final_refiner) if final_refiner is not None else None
         refiner = self.refiner_groups[0][0]
         check_checkpoints(coarse, refiner)
-        for ck, _ in self.refiner_groups[1:]:
-            check_checkpoints(None, ck)
-        for ck, _ in self.final_groups or ():
-            check_checkpoints(None, None, ck)
+        for groups, opt in ((self.refiner_groups[1:], "--refiner"), (self.final_groups or [], "--final-refiner")):
+            for ck, _ in groups:
+                check_checkpoint(ck, "refiner", opt)
         if int(iterations) < 0:
             raise ValueError(f"iterations: expected >= 0, got {iterations}")
         if int(final_iterations) < 1:
