@@ -25,7 +25,8 @@ shaders: glass, metal, ...):
 Checkpoints: ``--coarse`` / ``--refiner`` (run folders), or, when not given, small narrow ones
 trained here on ``train_pbr`` with the mesh renderer for ``--train-minutes`` each. Several
 ``--refiner`` runs refine together with the mean of their updates (``nerfpose/pose/ensemble.py``);
-``--final-refiner`` runs the last iteration instead (``nerfpose pose estimate --final-refiner``).
+``--final-refiner`` runs the last iteration instead (``nerfpose pose estimate --final-refiner``), and
+``--final-translation-refiner`` gives that iteration's translation part (``pose estimate`` likewise).
 
 Run: ``.venv/bin/python benchmarks/pose.py [--dataset build/default] [--coarse RUN --refiner RUN [--nerf-refiner RUN]]
 [--train-minutes 4] [--renderers mesh,nerf] [--nerf-root DIR] [--parts a,b] [--out benchmarks/out/pose.json]``.
@@ -331,12 +332,14 @@ def refiner_alone(estimator: PoseEstimator, inputs, families: dict[int, str], sy
 
 def pipeline(dataset: str, split: str, renderer: str, coarse: str, refiner: str, out_dir: Path,
              families: dict[int, str], nerf_root: str | None, device: str, pose_hypotheses: int = 1,
-             mirror_average: bool = False, final_refiner: list[str] | None = None, final_iterations: int = 1) -> dict:
+             mirror_average: bool = False, final_refiner: list[str] | None = None, final_iterations: int = 1,
+             final_translation: list[str] | None = None) -> dict:
     csv = out_dir / f"results_{renderer}.csv"
     t0 = time.perf_counter()
     s = estimate_dataset(dataset, split, renderer, coarse, refiner, str(csv), nerf_root=nerf_root,
                          device=device, progress=False, pose_hypotheses=pose_hypotheses, mirror_average=mirror_average,
-                         final_refiner=final_refiner, final_iterations=final_iterations)
+                         final_refiner=final_refiner, final_iterations=final_iterations,
+                         final_translation=final_translation)
     wall = time.perf_counter() - t0
     ev = run_eval(str(csv), dataset, out_dir=str(out_dir / f"eval_{renderer}"), split=split, echo=False)
     per_fam: dict[str, dict] = {}
@@ -370,6 +373,12 @@ def markdown(res: dict) -> str:
         L += [(f"The last {k} iterations run" if k > 1 else "The last iteration runs") + f" the final refiner `{res.get('final_refiner')}`"
               + (f" (nerf rows: `{res['nerf_final_refiner']}`)"
                  if res.get("nerf_final_refiner") != res.get("final_refiner") else "") + ".", ""]
+    if res.get("final_translation_refiner") or res.get("nerf_final_translation_refiner"):
+        k = res.get("final_iterations", 1)
+        L += [(f"The last {k} iterations take" if k > 1 else "The last iteration takes")
+              + f" the translation part of the update from `{res.get('final_translation_refiner')}`"
+              + (f" (nerf rows: `{res['nerf_final_translation_refiner']}`)"
+                 if res.get("nerf_final_translation_refiner") != res.get("final_translation_refiner") else "") + ".", ""]
     if res["split"] != "test":
         L += [f"Note: split `{res['split']}` is not held out: networks trained here (or by default) saw these images.", ""]
     if res.get("mirror_average"):
@@ -474,8 +483,14 @@ def main(argv=None) -> int:
                     help="refiner(s) for the last iteration instead of --refiner (`pose estimate --final-refiner`)")
     ap.add_argument("--nerf-final-refiner", default=None, nargs="+", metavar="RUN",
                     help="the same for the nerf renderer's rows (default --final-refiner)")
+    ap.add_argument("--final-translation-refiner", default=None, nargs="+", metavar="RUN",
+                    help="refiner(s) giving the translation part of the last iteration's update "
+                         "(`pose estimate --final-translation-refiner`)")
+    ap.add_argument("--nerf-final-translation-refiner", default=None, nargs="+", metavar="RUN",
+                    help="the same for the nerf renderer's rows (default --final-translation-refiner)")
     ap.add_argument("--final-iterations", type=int, default=1, metavar="K",
-                    help="with --final-refiner: how many of the last iterations it runs (default 1)")
+                    help="with --final-refiner or --final-translation-refiner: how many of the last iterations "
+                         "they run (default 1)")
     ap.add_argument("--train-minutes", type=float, default=4.0, help="per network, when --coarse/--refiner are not given")
     ap.add_argument("--renderers", default="mesh,nerf")
     ap.add_argument("--nerf-root", default=None, metavar="DIR", help="NeRF checkpoints (default DATASET/nerf)")
@@ -508,9 +523,11 @@ def main(argv=None) -> int:
     if args.iterations < 1:
         print(f"benchmarks/pose.py: --iterations {args.iterations}: expected at least 1", file=sys.stderr)
         return 2
-    if args.final_iterations < 1 or (args.final_iterations != 1 and not (args.final_refiner or args.nerf_final_refiner)):
-        print(f"benchmarks/pose.py: --final-iterations {args.final_iterations}: expected >= 1, with --final-refiner",
-              file=sys.stderr)
+    finals = (args.final_refiner, args.nerf_final_refiner, args.final_translation_refiner,
+              args.nerf_final_translation_refiner)
+    if args.final_iterations < 1 or (args.final_iterations != 1 and not any(finals)):
+        print(f"benchmarks/pose.py: --final-iterations {args.final_iterations}: expected >= 1, with --final-refiner "
+              "or --final-translation-refiner", file=sys.stderr)
         return 2
     if not (Path(args.dataset) / "dataset.json").is_file():
         print(f"benchmarks/pose.py: {args.dataset}/dataset.json not found (build the dataset first: make dataset)", file=sys.stderr)
@@ -520,7 +537,9 @@ def main(argv=None) -> int:
         if args.coarse:
             load_pose_checkpoint(args.coarse, "cpu", head="coarse")
         for runs, option in ((args.refiner, "--refiner"), (args.nerf_refiner, "--nerf-refiner"),
-                             (args.final_refiner, "--final-refiner"), (args.nerf_final_refiner, "--nerf-final-refiner")):
+                             (args.final_refiner, "--final-refiner"), (args.nerf_final_refiner, "--nerf-final-refiner"),
+                             (args.final_translation_refiner, "--final-translation-refiner"),
+                             (args.nerf_final_translation_refiner, "--nerf-final-translation-refiner")):
             if runs:
                 load_refiner_groups(runs, "cpu", option)
     except PoseInputError as exc:
@@ -553,16 +572,21 @@ def main(argv=None) -> int:
         refiner = [str(train_small(args.dataset, "refiner", args.train_minutes, work / "train_refiner", args.device, args.threads))]
     nerf_refiner = args.nerf_refiner or refiner
     final, nerf_final = args.final_refiner, args.nerf_final_refiner or args.final_refiner
+    moving = args.final_translation_refiner
+    nerf_moving = args.nerf_final_translation_refiner or moving
 
     res = {"dataset": args.dataset, "split": split, "scenes": args.scenes, "device": args.device, "threads": args.threads,
            "coarse": coarse, "refiner": " + ".join(refiner), "nerf_refiner": " + ".join(nerf_refiner),
            "final_refiner": " + ".join(final) if final else None,
-           "final_iterations": args.final_iterations if (final or nerf_final) else 0,
+           "final_iterations": args.final_iterations if (final or nerf_final or moving or nerf_moving) else 0,
            "nerf_final_refiner": " + ".join(nerf_final) if nerf_final else None,
+           "final_translation_refiner": " + ".join(moving) if moving else None,
+           "nerf_final_translation_refiner": " + ".join(nerf_moving) if nerf_moving else None,
            "families": {str(k): v for k, v in families.items()}, "parts": sorted(parts), "pose_hypotheses": args.pose_hypotheses,
            "iterations": args.iterations, "mirror_average": [],
            "training": [training_cost(c) for c in dict.fromkeys((coarse, *refiner, *nerf_refiner, *(final or ()),
-                                                                  *(nerf_final or ()))) if c],
+                                                                  *(nerf_final or ()), *(moving or ()),
+                                                                  *(nerf_moving or ()))) if c],
            "renderers": {}}
     inputs = load_inputs(args.dataset, split)
     info = read_models_info(args.dataset)
@@ -583,9 +607,11 @@ def main(argv=None) -> int:
         refiner_r = nerf_refiner if r == "nerf" else refiner
         final_r = nerf_final if r == "nerf" else final
         ck_r = load_refiner_groups(refiner_r, args.device)
+        moving_r = nerf_moving if r == "nerf" else moving
         ck_f = load_refiner_groups(final_r, args.device, "--final-refiner") if final_r else None
+        ck_m = load_refiner_groups(moving_r, args.device, "--final-translation-refiner") if moving_r else None
         est = PoseEstimator(ck_c, ck_r, renderers, iterations=3, points=points, mirror_average=res["mirror_average"],
-                            final_refiner=ck_f, final_iterations=args.final_iterations)
+                            final_refiner=ck_f, final_iterations=args.final_iterations, final_translation=ck_m)
         scene_ids = None if args.scenes is None else set(args.scenes)
         draws_r: list | None = [] if args.per_draw else None
         rr = ({"refiner_alone": refiner_alone(est, inputs, families, syms, args.draws, args.seed, args.iterations,
@@ -597,7 +623,8 @@ def main(argv=None) -> int:
             rr["refiner_alone"]["visibility"] = visibility_split(draws_r, families)
         if "b" in parts:
             rr["pipeline"] = pipeline(args.dataset, split, r, coarse, refiner_r, work, families, args.nerf_root, args.device,
-                                      args.pose_hypotheses, args.mirror_average, final_r, args.final_iterations)
+                                      args.pose_hypotheses, args.mirror_average, final_r, args.final_iterations,
+                                      moving_r)
         rr["wall_s"] = time.perf_counter() - t0
         res["renderers"][r] = rr
         print(f"{r}: done in {rr['wall_s']:.0f} s", file=sys.stderr)

@@ -357,7 +357,8 @@ def test_a_final_refiner_runs_the_last_iterations_at_its_own_crop(smoke_build, c
 
     for extra, named in ((("--final-refiner", str(checkpoints["coarse"])), "--final-refiner"),
                          (("--final-refiner", moving, "--final-iterations", "0"), "--final-iterations 0"),
-                         (("--final-iterations", "2"), "only with --final-refiner")):
+                         (("--final-translation-refiner", str(checkpoints["coarse"])), "--final-translation-refiner"),
+                         (("--final-iterations", "2"), "only with --final-refiner or --final-translation-refiner")):
         out = tmp_path / "bad.csv"
         rc, err = _estimate(smoke_build, checkpoints, out, *init, "--refiner", identity, *extra, capsys=capsys)
         assert rc == 2 and named in err and len(err.strip().splitlines()) == 1 and not out.exists(), err
@@ -404,3 +405,53 @@ def test_refiners_at_different_crops_average_their_updates_in_normalised_coordin
         np.testing.assert_allclose(T[2, 3], T0[2, 3], rtol=1e-9)
         T1, _ = alone.refine(rgb, rec.K, g.obj_id, T0)  # one crop alone: its own shift
         np.testing.assert_allclose(T1[:2, 3], T0[:2, 3] + np.array([3.0, -2.0]) / f[0] * T0[2, 3], rtol=1e-6, atol=1e-9)
+
+
+def test_a_final_translation_refiner_gives_the_translation_and_the_refiner_the_rotation(smoke_build, tmp_path):
+    """final_translation B: the last final_iterations iterations take the rotation part of their
+    update from the refiner A and the translation part (image plane, depth ratio) from B, each at
+    its own crop. Two refiners with constant outputs that differ in every part, at two crops: one
+    iteration ends at A-alone's rotation and B-alone's translation; before the last, A alone runs."""
+    from PIL import Image
+
+    from nerfpose.formats.bop_read import read_model_points
+    from nerfpose.pose.checkpoint import load_pose_checkpoint
+    from nerfpose.pose.detections import load_inputs
+    from nerfpose.pose.estimation import PoseEstimator
+    from nerfpose.pose.renderers import load_renderers
+
+    def constant(name, bias, size, scale):
+        net = PoseNetwork("refiner", backbone="narrow", render_channels=3)
+        with torch.no_grad():
+            net.head.weight.zero_()
+            net.head.bias.copy_(torch.tensor(bias))
+        path = save_pose_checkpoint(tmp_path / name, net, None, 0, {
+            "crop_size": size, "crop_scale": scale, "renderer": "mesh", "backbone": "narrow"})
+        return load_pose_checkpoint(path, "cpu", head="refiner")
+
+    a = constant("a", [0.1, 0, 0, 0, 0.05, 0, 0.3, -0.2, 0.05], [32, 24], 1.4)
+    b = constant("b", [0, 0.08, 0, -0.06, 0, 0.1, -0.1, 0.4, -0.08], [48, 36], 1.2)
+    inputs = load_inputs(str(smoke_build), SPLIT)
+    (key, rec), = [(k, r) for k, r in sorted(inputs.images.items()) if r.gt][:1]
+    g = rec.gt[0]
+    renderers = load_renderers(str(smoke_build), "mesh", [g.obj_id])
+    points = {g.obj_id: read_model_points(str(smoke_build), g.obj_id)}
+    rgb = np.asarray(Image.open(rec.rgb_path).convert("RGB"))
+    T0 = g.T_cam_obj
+
+    def refined(refiner, T, iterations=1, **kw):
+        est = PoseEstimator(None, refiner, renderers, iterations=iterations, points=points, **kw)
+        return est.refine(rgb, rec.K, g.obj_id, T)[0]
+
+    Ta, Tb = refined(a, T0), refined(b, T0)
+    assert np.abs(Ta[:3, :3] - Tb[:3, :3]).max() > 1e-3 and np.abs(Ta[:3, 3] - Tb[:3, 3]).max() > 1e-4
+    mixed = refined(a, T0, final_translation=b)
+    np.testing.assert_allclose(mixed[:3, :3], Ta[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(mixed[:3, 3], Tb[:3, 3], rtol=1e-9, atol=1e-12)
+    # two iterations, the last mixed: A alone first, then the mix from where A left the pose
+    two = refined(a, T0, iterations=2, final_translation=b)
+    np.testing.assert_allclose(two, refined(a, Ta, final_translation=b), atol=1e-9)
+    # with a final refiner as well, its rotation (not the refiner's) goes with B's translation
+    Tb_then = refined([(a, 1)], T0, final_refiner=b, final_translation=a)
+    np.testing.assert_allclose(Tb_then[:3, :3], Tb[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(Tb_then[:3, 3], Ta[:3, 3], rtol=1e-9, atol=1e-12)

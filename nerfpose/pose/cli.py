@@ -406,8 +406,13 @@ def add_estimate_parser(subparsers) -> None:
     p.add_argument("--final-refiner", default=None, nargs="+", metavar="CKPT",
                    help="refiner(s) for the last --final-iterations iterations instead of --refiner (e.g. one trained "
                         "on small residuals at a larger crop; its own crop size and scale); default none")
+    p.add_argument("--final-translation-refiner", default=None, nargs="+", metavar="CKPT",
+                   help="refiner(s) whose translation (image-plane offset and depth ratio) the last --final-iterations "
+                        "iterations take, their rotation staying --final-refiner's or --refiner's (e.g. a network at a "
+                        "larger crop, which reads position and size finer); default none")
     p.add_argument("--final-iterations", type=int, default=1, metavar="K",
-                   help="with --final-refiner: how many of the last iterations it runs (default 1)")
+                   help="with --final-refiner or --final-translation-refiner: how many of the last iterations they "
+                        "run (default 1)")
     p.add_argument("--pose-hypotheses", type=int, default=1, metavar="K",
                    help="refine the K best coarse hypotheses and keep the one the coarse network scores highest "
                         "after refinement (MegaPose's n_pose_hypotheses; default 1, the best hypothesis only)")
@@ -438,7 +443,8 @@ def run_estimate_cli(args) -> int:
 
     bad = (f"--iterations {args.iterations}: expected >= 0" if args.iterations < 0 else
            f"--final-iterations {args.final_iterations}: expected >= 1" if args.final_iterations < 1 else
-           "--final-iterations: only with --final-refiner" if args.final_iterations != 1 and not args.final_refiner else
+           "--final-iterations: only with --final-refiner or --final-translation-refiner"
+           if args.final_iterations != 1 and not (args.final_refiner or args.final_translation_refiner) else
            f"--threads {args.threads}: expected >= 1" if args.threads is not None and args.threads < 1 else None)
     if bad:
         print(f"nerfpose pose estimate: error: {bad}", file=sys.stderr)
@@ -451,7 +457,8 @@ def run_estimate_cli(args) -> int:
                              viz_dir=args.viz, nerf_root=args.nerf_root, device=args.device,
                              progress=not args.quiet, pose_hypotheses=args.pose_hypotheses,
                              mirror_average=args.mirror_average, final_refiner=args.final_refiner,
-                             final_iterations=args.final_iterations)
+                             final_iterations=args.final_iterations,
+                             final_translation=args.final_translation_refiner)
     except PoseInputError as exc:
         print(f"nerfpose pose estimate: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

@@ -13,6 +13,12 @@
    between iterations (inference runs under ``torch.no_grad`` anyway). With a ``final_refiner``
    the last ``final_iterations`` of them run that network instead (its own crop size and scale):
    a refiner trained on the small residuals the first iterations leave, at a larger crop.
+   With a ``final_translation`` refiner those iterations take the translation part of their
+   update (image-plane offset and depth ratio) from it, and only the rotation part from the
+   refiner (or final refiner): a network at a larger crop reads position and apparent size
+   finer, one at the usual crop may keep a rotation the larger one has not learnt as well.
+   The parametrisation is disentangled (``update.py``: the new translation does not depend on
+   the rotation update), so the parts may come from different networks.
    Either may be several groups of refiners that see different inputs (``ensemble.
    load_refiner_groups``): each group gets its own crop and render, and the update is the mean of
    every member's, the image-plane parts in normalised image coordinates (crop pixels / focal).
@@ -70,6 +76,11 @@ def _normalised(out: torch.Tensor, K_crop: np.ndarray) -> torch.Tensor:
     return out
 
 
+def _mean_update(outs: list[torch.Tensor], K_crops: list[np.ndarray], members: list[int]) -> torch.Tensor:
+    """The member-weighted mean (1, 9) of groups' updates, each normalised at its own crop."""
+    return sum(m * _normalised(o, Kc) for o, Kc, m in zip(outs, K_crops, members)) / sum(members)
+
+
 @dataclass
 class Timings:
     """Where one estimate's time went (seconds)."""
@@ -109,13 +120,16 @@ class PoseEstimator:
                  iterations: int = 3, points: dict[int, np.ndarray] | None = None,
                  batch_size: int = 104, max_points: int = 2000, seed: int = 0, pose_hypotheses: int = 1,
                  symmetries: dict[int, np.ndarray] | None = None, mirror_average=(),
-                 final_refiner: PoseCheckpoint | list | None = None, final_iterations: int = 1):
+                 final_refiner: PoseCheckpoint | list | None = None, final_iterations: int = 1,
+                 final_translation: PoseCheckpoint | list | None = None):
         # a checkpoint, or [(checkpoint, member count)] groups that see different inputs
         self.refiner_groups = _groups(refiner)
         self.final_groups = _groups(final_refiner) if final_refiner is not None else None
+        self.translation_groups = _groups(final_translation) if final_translation is not None else None
         refiner = self.refiner_groups[0][0]
         check_checkpoints(coarse, refiner)
-        for groups, opt in ((self.refiner_groups[1:], "--refiner"), (self.final_groups or [], "--final-refiner")):
+        for groups, opt in ((self.refiner_groups[1:], "--refiner"), (self.final_groups or [], "--final-refiner"),
+                            (self.translation_groups or [], "--final-translation-refiner")):
             for ck, _ in groups:
                 check_checkpoint(ck, "refiner", opt)
         if int(iterations) < 0:
@@ -131,7 +145,7 @@ class PoseEstimator:
         self.pose_hypotheses = int(pose_hypotheses)
         self.symmetries = {int(o): np.asarray(S, dtype=np.float64) for o, S in (symmetries or {}).items()}
         self.mirror_average = {int(o) for o in mirror_average}
-        for ck, _ in self.refiner_groups + (self.final_groups or []):
+        for ck, _ in self.refiner_groups + (self.final_groups or []) + (self.translation_groups or []):
             if self.mirror_average and int(getattr(ck.network, "render_views", 1)) != 1:
                 raise PoseInputError(f"mirror average: the refiner {ck.path} sees {ck.network.render_views} rendered "
                                      "views; the mirror applies to a refiner of one view")
@@ -221,6 +235,13 @@ class PoseEstimator:
             return self.final_groups
         return self.refiner_groups
 
+    def translation_refiners_at(self, i: int, n: int) -> list[tuple[PoseCheckpoint, int]] | None:
+        """The groups whose mean gives the translation part of iteration ``i``'s update (the final
+        translation refiner's for the last ``final_iterations``), or None: ``refiners_at``'s give all."""
+        if self.translation_groups is not None and i >= n - self.final_iterations:
+            return self.translation_groups
+        return None
+
     def _refiner_crop(self, ck: PoseCheckpoint, image: torch.Tensor, K: np.ndarray, obj_id: int,
                       T: np.ndarray) -> np.ndarray:
         """``ck``'s crop camera (1, 3, 3) at the estimate T (1, 4, 4); ValueError when none can be
@@ -266,20 +287,23 @@ class PoseEstimator:
         T = np.asarray(T_init, dtype=np.float64).reshape(1, 4, 4).copy()
         n = self.iterations if iterations is None else int(iterations)
         for i in range(n):
-            groups = self.refiners_at(i, n)
+            groups, moving = self.refiners_at(i, n), self.translation_refiners_at(i, n)
+            every = groups + (moving or [])
             try:
-                K_crops = [self._refiner_crop(ck, image, K, obj_id, T) for ck, _ in groups]
+                K_crops = [self._refiner_crop(ck, image, K, obj_id, T) for ck, _ in every]
             except ValueError:
                 # the pose left the camera's front (an untrained or diverging refiner): no
                 # crop can be made, so keep the last valid pose rather than fail the image
                 tm.per_iteration.append({"stopped": "pose behind the camera"})
                 break
-            outs = [self._refiner_output(ck, image, K, Kc, obj_id, T, tm) for (ck, _), Kc in zip(groups, K_crops)]
+            outs = [self._refiner_output(ck, image, K, Kc, obj_id, T, tm) for (ck, _), Kc in zip(every, K_crops)]
             if len(outs) == 1:
                 out, K_crop = outs[0], K_crops[0]
             else:  # each group's update in normalised image coordinates, then the members' mean
-                members = [m for _, m in groups]
-                out = sum(m * _normalised(o, Kc) for o, Kc, m in zip(outs, K_crops, members)) / sum(members)
+                out = _mean_update(outs[:len(groups)], K_crops[:len(groups)], [m for _, m in groups])
+                if moving:  # the translation part (image plane, depth ratio) from its own networks
+                    k = len(groups)
+                    out[:, 6:9] = _mean_update(outs[k:], K_crops[k:], [m for _, m in moving])[:, 6:9]
                 K_crop = np.eye(3)[None]  # a unit focal length applies a normalised update
             T_new = apply_refiner_update(torch.from_numpy(T), torch.from_numpy(K_crop), out)
             T = T_new.numpy().copy()  # detached: the next iteration starts from plain numbers
@@ -354,7 +378,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
                      out_csv: str, iterations: int = 3, detections: str = "gt", init_poses: str | None = None,
                      viz_dir: str | None = None, nerf_root: str | None = None, device: str = "auto",
                      progress: bool = True, pose_hypotheses: int = 1, mirror_average: bool = False,
-                     final_refiner: str | list[str] | None = None, final_iterations: int = 1) -> dict:
+                     final_refiner: str | list[str] | None = None, final_iterations: int = 1,
+                     final_translation: str | list[str] | None = None) -> dict:
     """Estimate every target of ``<dataset>/<split>`` and write a BOP19 results CSV.
 
     Every input is checked first (dataset index and split, detections or initial poses,
@@ -365,7 +390,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     image's objects (image decoding excluded). With ``mirror_average`` the refiner's updates of
     every object whose model has a mirror plane are averaged with the mirrored inputs' (``mirror.py``);
     the summary lists those objects (``mirror_average``) and the others (``mirror_skipped``).
-    ``final_refiner`` (one checkpoint or several, as ``refiner``) runs the last ``final_iterations``.
+    ``final_refiner`` (one checkpoint or several, as ``refiner``) runs the last ``final_iterations``;
+    ``final_translation`` (the same) gives those iterations' translation part (``PoseEstimator``).
     Returns a summary with the mean per-object timings.
     """
     from pathlib import Path
@@ -392,6 +418,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     ck_refiner = groups[0][0]
     ck_coarse = load_pose_checkpoint(coarse, dev) if (coarse is not None and init_poses is None) else None
     final_groups = load_refiner_groups(final_refiner, dev, "--final-refiner") if final_refiner else None
+    translation_groups = (load_refiner_groups(final_translation, dev, "--final-translation-refiner")
+                          if final_translation else None)
     check_checkpoints(ck_coarse, ck_refiner)
     if int(final_iterations) < 1:
         raise PoseInputError(f"--final-iterations {final_iterations}: expected >= 1")
@@ -427,7 +455,8 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
     estimator = PoseEstimator(ck_coarse, groups, renderers, iterations=iterations, points=points,
                               pose_hypotheses=pose_hypotheses, symmetries=symmetries,
                               mirror_average=[o for o, ok in mirrored.items() if ok],
-                              final_refiner=final_groups, final_iterations=final_iterations)
+                              final_refiner=final_groups, final_iterations=final_iterations,
+                              final_translation=translation_groups)
 
     # ---- work, object by object (one progress bar each), timed per image
     from tqdm import tqdm
@@ -484,7 +513,9 @@ def estimate_dataset(dataset: str, split: str, renderer_kind: str, coarse: str |
             "per_estimate": [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, **tm}
                              for t, _, _, tm in results], "device": str(dev), "renderer": renderer_kind,
             "refiner_step": ck_refiner.step, "refiners": _members(groups),
-            "final_refiners": _members(final_groups or []), "final_iterations": int(final_iterations) if final_groups else 0,
+            "final_refiners": _members(final_groups or []),
+            "final_translation_refiners": _members(translation_groups or []),
+            "final_iterations": int(final_iterations) if (final_groups or translation_groups) else 0,
             "coarse_step": ck_coarse.step if ck_coarse else None,
             "pose_hypotheses": int(pose_hypotheses),
             "mirror_average": sorted(o for o, ok in mirrored.items() if ok),
