@@ -82,6 +82,8 @@ def test_status_verify_and_stats_take_the_manifest_for_its_output(smoke_build, t
     (["--refiner", "NOWHERE"], "NOWHERE: no such pose checkpoint"),
     (["--refiner", "NOWHERE", "--device", "tpu"], "--device 'tpu': expected auto, cpu, cuda or cuda:N"),
     (["--iterations", "0"], "--iterations 0: expected at least 1"),
+    (["--final-translation-refiner", "NOWHERE"], "NOWHERE: no such pose checkpoint"),
+    (["--final-iterations", "2"], "with --final-refiner or --final-translation-refiner"),
 ])
 def test_pose_benchmark_refuses_bad_checkpoints_and_devices_before_writing(smoke_build, tmp_path, capsys, extra, expected):
     """benchmarks/pose.py raised a PoseInputError traceback after making its work folder."""

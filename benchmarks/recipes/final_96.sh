@@ -1,16 +1,20 @@
 #!/usr/bin/env bash
-# The 96 x 72 final refiners of the pose README's session-51 rows (EXPERIMENTS.md, "A final refiner
-# at 96 x 72 trained on small residuals"), after u4_3500.sh and ns_1600.sh (NS4_1600's four seeds):
+# The 96 x 72 final refiners of the pose README's session-51 and session-52 rows (EXPERIMENTS.md, "A final
+# refiner at 96 x 72 trained on small residuals" and "The last iteration's translation from the 96 x 72
+# network"), after u4_3500.sh and ns_1600.sh (NS4_1600's four seeds):
 #
 #     bash benchmarks/recipes/final_96.sh [RUNS]      # RUNS defaults to build/runs
 #
 # PL96: W05d at 21 600 fine-tuned on build/big at a 96 x 72 crop, one render-and-compare pass per
 # sample from ground truth perturbed by 5 deg / 4 mm / 2 % depth (the size of what two iterations
-# leave), 4500 steps (about 0.3-0.5 s each on one core). PN96: PL96 at 3000 fine-tuned on NeRF
-# renders of build/default, 2400 steps (about 1.1 s each). At estimation the last of the 3 iterations is the
-# mean of the 64 x 48 refiner's update and PL96's (or PN96's), each from its own crop:
+# leave), 6000 steps (about 0.3-0.5 s each on one core). PN96: PL96 at 3000 fine-tuned on NeRF
+# renders of build/default, 4000 steps (0.7-1.1 s each). At estimation the last of the 3 iterations
+# takes its translation (image-plane offset, depth ratio) from PL96 (or PN96) and its rotation from
+# the 64 x 48 refiner, each from its own crop (session 52):
 #
-#     nerfpose pose estimate ... --refiner U4_3500 --final-refiner U4_3500 PL96_s4500 --mirror-average
+#     nerfpose pose estimate ... --refiner U4_3500 --final-translation-refiner PL96_s6000 --mirror-average
+#
+# (session 51's mean of the two updates: --final-refiner U4_3500 PL96_s4500)
 #
 # Resumable as the other recipes (lib.sh's leg).
 set -euo pipefail
@@ -30,14 +34,14 @@ main() {
     leg mesh PL96 3000 build/big "$PL"
     PN="--init $RUNS/PL96_s3000 --lr 1e-4 --warmup-steps 50 --source scenes --batch-size 16
         --lr-decay-steps 2000 --lr-decay 0.3 --seed 7 $SMALL"
-    leg mesh PL96 4500 build/big "$PL" & a=$!
-    leg nerf PN96 2400 build/default "$PN" & b=$!
+    (leg mesh PL96 4500 build/big "$PL"; leg mesh PL96 6000 build/big "$PL") & a=$!
+    (leg nerf PN96 2400 build/default "$PN"; leg nerf PN96 4000 build/default "$PN") & b=$!
     wait "$a"; wait "$b"
-    # Recorded (session 51), benchmark's draws, mirror average: mesh 4.54 deg / 0.554 cm, 6.83 deg /
-    # 0.214 cm; NeRF (NS4_1600 with PN96) 4.77 / 0.515, 7.37 / 0.224.
+    # Recorded (session 52), benchmark's draws, mirror average: mesh 4.67 deg / 0.494 cm, 5.67 deg /
+    # 0.233 cm; NeRF (NS4_1600, translation by PN96) 5.05 / 0.475, 6.43 / 0.229.
     bench_a "$RUNS/U4_3500" "$RUNS/U4_3500_final96_pose.json" mesh --mirror-average \
-        --final-refiner "$RUNS/U4_3500" "$RUNS/PL96_s4500"
+        --final-translation-refiner "$RUNS/PL96_s6000"
     bench_a "$RUNS/NS4_1600" "$RUNS/NS4_1600_final96_pose.json" nerf --mirror-average \
-        --final-refiner "$RUNS/NS4_1600" "$RUNS/PN96_s2400"
+        --final-translation-refiner "$RUNS/PN96_s4000"
 }
 main "$@"; exit
