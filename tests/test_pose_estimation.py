@@ -364,33 +364,50 @@ def test_a_final_refiner_runs_the_last_iterations_at_its_own_crop(smoke_build, c
         assert rc == 2 and named in err and len(err.strip().splitlines()) == 1 and not out.exists(), err
 
 
-def test_refiners_at_different_crops_average_their_updates_in_normalised_coordinates(smoke_build, tmp_path):
-    """Groups of refiners that see other crops (ensemble.load_refiner_groups) each get their own
-    crop; the update is the members' mean with the image-plane part in crop pixels over the crop's
-    focal length. A refiner whose output is a constant shift of (3, -2) crop pixels, saved at two
-    crops, moves the pose by the member-weighted mean of 3 / fx and -2 / fy of the two crops."""
+def _constant_refiner(path, bias, size, scale):
+    """A narrow refiner checkpoint at crop ``size`` / ``scale`` whose 9 raw head outputs are ``bias``
+    whatever it sees (the image-plane pair is then scaled by the network's xy_output_scale)."""
+    from nerfpose.pose.checkpoint import load_pose_checkpoint
+
+    net = PoseNetwork("refiner", backbone="narrow", render_channels=3)
+    with torch.no_grad():
+        net.head.weight.zero_()
+        net.head.bias.copy_(torch.tensor(bias, dtype=torch.float32))
+    saved = save_pose_checkpoint(path, net, None, 0, {
+        "crop_size": size, "crop_scale": scale, "renderer": "mesh", "backbone": "narrow"})
+    return load_pose_checkpoint(saved, "cpu", head="refiner")
+
+
+def _first_target(smoke_build):
+    """(image record, its first ground-truth target, mesh renderers, model points, rgb) of the
+    first test image with a target."""
     from PIL import Image
 
     from nerfpose.formats.bop_read import read_model_points
-    from nerfpose.pose.checkpoint import load_pose_checkpoint
-    from nerfpose.pose.crops import crop_cameras, project_boxes
     from nerfpose.pose.detections import load_inputs
-    from nerfpose.pose.estimation import PoseEstimator
     from nerfpose.pose.renderers import load_renderers
 
-    net = PoseNetwork("refiner", backbone="narrow", render_channels=3)
-    with torch.no_grad():  # raw head outputs; the image-plane pair is scaled by xy_output_scale
-        net.head.weight.zero_()
-        net.head.bias.copy_(torch.tensor([0, 0, 0, 0, 0, 0, 3.0 / net.xy_output_scale, -2.0 / net.xy_output_scale, 0]))
     inputs = load_inputs(str(smoke_build), SPLIT)
     (key, rec), = [(k, r) for k, r in sorted(inputs.images.items()) if r.gt][:1]
     g = rec.gt[0]
     renderers = load_renderers(str(smoke_build), "mesh", [g.obj_id])
     points = {g.obj_id: read_model_points(str(smoke_build), g.obj_id)}
-    rgb = np.asarray(Image.open(rec.rgb_path).convert("RGB"))
-    cks = [load_pose_checkpoint(save_pose_checkpoint(tmp_path / name, net, None, 0, {
-        "crop_size": size, "crop_scale": scale, "renderer": "mesh", "backbone": "narrow"}), "cpu", head="refiner")
-        for name, size, scale in (("a", [32, 24], 1.4), ("b", [48, 36], 1.2))]
+    return rec, g, renderers, points, np.asarray(Image.open(rec.rgb_path).convert("RGB"))
+
+
+def test_refiners_at_different_crops_average_their_updates_in_normalised_coordinates(smoke_build, tmp_path):
+    """Groups of refiners that see other crops (ensemble.load_refiner_groups) each get their own
+    crop; the update is the members' mean with the image-plane part in crop pixels over the crop's
+    focal length. A refiner whose output is a constant shift of (3, -2) crop pixels, saved at two
+    crops, moves the pose by the member-weighted mean of 3 / fx and -2 / fy of the two crops."""
+    from nerfpose.pose.crops import crop_cameras, project_boxes
+    from nerfpose.pose.estimation import PoseEstimator
+
+    xy = PoseNetwork("refiner", backbone="narrow", render_channels=3).xy_output_scale
+    bias = [0, 0, 0, 0, 0, 0, 3.0 / xy, -2.0 / xy, 0]  # (3, -2) crop pixels
+    rec, g, renderers, points, rgb = _first_target(smoke_build)
+    cks = [_constant_refiner(tmp_path / name, bias, size, scale)
+           for name, size, scale in (("a", [32, 24], 1.4), ("b", [48, 36], 1.2))]
     T0 = g.T_cam_obj
     for weights in ((1, 1), (3, 1)):
         est = PoseEstimator(None, list(zip(cks, weights)), renderers, iterations=1, points=points)
@@ -412,31 +429,11 @@ def test_a_final_translation_refiner_gives_the_translation_and_the_refiner_the_r
     update from the refiner A and the translation part (image plane, depth ratio) from B, each at
     its own crop. Two refiners with constant outputs that differ in every part, at two crops: one
     iteration ends at A-alone's rotation and B-alone's translation; before the last, A alone runs."""
-    from PIL import Image
-
-    from nerfpose.formats.bop_read import read_model_points
-    from nerfpose.pose.checkpoint import load_pose_checkpoint
-    from nerfpose.pose.detections import load_inputs
     from nerfpose.pose.estimation import PoseEstimator
-    from nerfpose.pose.renderers import load_renderers
 
-    def constant(name, bias, size, scale):
-        net = PoseNetwork("refiner", backbone="narrow", render_channels=3)
-        with torch.no_grad():
-            net.head.weight.zero_()
-            net.head.bias.copy_(torch.tensor(bias))
-        path = save_pose_checkpoint(tmp_path / name, net, None, 0, {
-            "crop_size": size, "crop_scale": scale, "renderer": "mesh", "backbone": "narrow"})
-        return load_pose_checkpoint(path, "cpu", head="refiner")
-
-    a = constant("a", [0.1, 0, 0, 0, 0.05, 0, 0.3, -0.2, 0.05], [32, 24], 1.4)
-    b = constant("b", [0, 0.08, 0, -0.06, 0, 0.1, -0.1, 0.4, -0.08], [48, 36], 1.2)
-    inputs = load_inputs(str(smoke_build), SPLIT)
-    (key, rec), = [(k, r) for k, r in sorted(inputs.images.items()) if r.gt][:1]
-    g = rec.gt[0]
-    renderers = load_renderers(str(smoke_build), "mesh", [g.obj_id])
-    points = {g.obj_id: read_model_points(str(smoke_build), g.obj_id)}
-    rgb = np.asarray(Image.open(rec.rgb_path).convert("RGB"))
+    a = _constant_refiner(tmp_path / "a", [0.1, 0, 0, 0, 0.05, 0, 0.3, -0.2, 0.05], [32, 24], 1.4)
+    b = _constant_refiner(tmp_path / "b", [0, 0.08, 0, -0.06, 0, 0.1, -0.1, 0.4, -0.08], [48, 36], 1.2)
+    rec, g, renderers, points, rgb = _first_target(smoke_build)
     T0 = g.T_cam_obj
 
     def refined(refiner, T, iterations=1, **kw):
