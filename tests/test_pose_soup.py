@@ -17,7 +17,7 @@ import torch
 
 from nerfpose.cli import main
 from nerfpose.pose.checkpoint import load_pose_checkpoint, save_pose_checkpoint
-from nerfpose.pose.ensemble import load_refiners
+from nerfpose.pose.ensemble import load_refiner_groups
 from nerfpose.pose.networks import PoseNetwork
 
 CFG = {"crop_size": [32, 24], "crop_scale": 1.4, "renderer": "mesh", "backbone": "narrow"}
@@ -58,7 +58,7 @@ def test_soup_is_the_mean_of_the_weights(tmp_path, capsys):
     assert any("running_mean" in k for k in wa)  # the statistics were averaged too
     assert soup.step == 200 and soup.optimizer_state is None
     assert [m["path"] for m in soup.extra["soup"]] == [str(a), str(b)]
-    assert load_refiners([tmp_path / "ab"], device="cpu").network is not None  # usable as --refiner
+    assert load_refiner_groups([tmp_path / "ab"], device="cpu")[0][0].network is not None  # usable as --refiner
 
 
 def test_a_soup_of_one_network_with_itself_is_that_network(tmp_path, capsys):

@@ -99,13 +99,3 @@ def load_refiner_groups(paths, device: str | torch.device = "auto",
         ck = load_pose_checkpoint(p, device)
         groups.setdefault(repr(sorted(inputs_of(ck).items())), []).append(ck)
     return [(combine_refiners(members, option), len(members)) for members in groups.values()]
-
-
-def load_refiners(paths, device: str | torch.device = "auto", option: str = "--refiner") -> PoseCheckpoint:
-    """``paths`` (one run folder/checkpoint or several) loaded and combined by ``combine_refiners``.
-
-    Loaded without a head check so a coarse checkpoint among them is named as given to ``option``.
-    """
-    if isinstance(paths, (str, Path)):
-        paths = [paths]
-    return combine_refiners([load_pose_checkpoint(p, device) for p in paths], option)
